@@ -423,7 +423,7 @@ def load_scenario(path: str | os.PathLike[str]) -> Scenario:
         dest = _points(t, "destination_m", count, area, zmin, zmax)
     diag = math.hypot(*area.size_m)
     uavs = UAVSpec(count=count, start_m=start, destination_m=dest, rule=rule,
-                   min_trip_m=t.number("min_trip_m", d["min_trip_m"], lo=0.0, hi=diag),
+                   min_trip_m=t.number("min_trip_m", d["min_trip_m"], lo=0.0, hi=diag if rule else None),
                    altitude_min_m=zmin, altitude_max_m=zmax, type=t.string("type", d["type"]))
     t.done()
 

@@ -473,8 +473,8 @@ def load_dsm(file: str | Path, frame, bounds_m: tuple[float, float, float, float
         surface = base + np.where(np.isnan(top), nodata_fill_m, np.maximum(top, 0.0))
         ground = base
     else:
-        if ground is None:
-            ground = np.full_like(top, np.nanpercentile(top, 1.0))
+        if ground is None:  # flat ground at the 1st percentile, never above the surface
+            ground = np.fmin(np.full_like(top, np.nanpercentile(top, 1.0)), top)
         surface = np.where(np.isnan(top), ground + nodata_fill_m, np.maximum(top, ground))
     alt0 = float(getattr(frame, "alt0_m", 0.0))
     return DSM((surface - alt0).astype(np.float32), (ground - alt0).astype(np.float32),
