@@ -1,0 +1,81 @@
+"""The command line as a user meets it: help, version, a valid scenario, and user errors (exit 2, one line)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from cosim import __version__
+from cosim.cli import build_parser, main
+from tests.conftest import SCENARIO_TOML, write_tiny_scenario
+
+
+def _cosim(*args: str, cwd=None) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "cosim", *args], capture_output=True, text=True, cwd=cwd,
+                          timeout=120)
+
+
+def test_version_and_help():
+    r = _cosim("--version")
+    assert r.returncode == 0 and r.stdout.strip() == f"cosim {__version__}"
+    r = _cosim("--help")
+    assert r.returncode == 0 and "run" in r.stdout and "scenario" in r.stdout
+
+
+def _verbs(parser, prefix=()):
+    import argparse
+
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                yield (*prefix, name)
+                yield from _verbs(sub, (*prefix, name))
+
+
+def test_every_verb_has_help(capsys):
+    verbs = list(_verbs(build_parser()))
+    assert ("run",) in verbs and ("scenario", "check") in verbs
+    for verb in verbs:
+        with pytest.raises(SystemExit) as info:
+            main([*verb, "--help"])
+        assert info.value.code == 0
+        assert "usage: cosim " + " ".join(verb) in capsys.readouterr().out
+
+
+def test_scenario_check_summarises(tiny_scenario):
+    r = _cosim("scenario", "check", str(tiny_scenario))
+    assert r.returncode == 0, r.stderr
+    out = r.stdout
+    assert "area       200 m x 200 m" in out
+    assert "sites      3 sites, 9 sectors" in out
+    assert "buildings 10.0% of cells" in out  # 40*40 + 60*40 = 4000 of 40000 cells
+    assert "GDs        10" in out and "UAVs       2" in out
+
+
+def test_user_error_is_one_line_exit_2(tmp_path):
+    path = write_tiny_scenario(tmp_path / "s", SCENARIO_TOML.replace("lon = 13.4", 'lon = "east"'))
+    r = _cosim("scenario", "check", str(path))
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in r.stderr
+    assert lines[0] == f"cosim: error: {path}: origin.lon: expected a number, got the string 'east'"
+
+
+def test_unknown_scenario_name_exit_2(tmp_path):
+    r = _cosim("run", "--scenario", "no-such-map", cwd=tmp_path)
+    assert r.returncode == 2 and "no scenario named 'no-such-map'" in r.stderr
+
+
+def test_uav_inside_building_is_a_user_error(tmp_path):
+    toml = SCENARIO_TOML.replace("[10.0, 190.0, 60.0]", "[150.0, 150.0, 31.0]")  # roof at 35 m
+    path = write_tiny_scenario(tmp_path / "s", toml)
+    r = _cosim("scenario", "check", str(path))
+    assert r.returncode == 2 and "uavs.destination_m[1]" in r.stderr and "inside the DSM surface" in r.stderr
+
+
+def test_run_on_a_scenario(tiny_scenario):
+    r = _cosim("run", "--scenario", str(tiny_scenario), "--seed", "5")
+    assert r.returncode == 0, r.stderr
+    assert "seed       5: 10 GDs placed, 2 UAV tasks" in r.stdout
