@@ -1,0 +1,103 @@
+"""Locating and running the SUMO command-line tools shipped by the ``eclipse-sumo`` wheel.
+
+Everything is found from the installed packages (``sumo.SUMO_HOME``, then ``$SUMO_HOME``, then the
+binaries on ``PATH``), never from a fixed path. Tools run with ``SUMO_HOME`` set (for XML schema
+lookups) and a non-zero exit, a crash or a timeout becomes a :class:`~cosim.errors.DataError`
+naming the input file and quoting SUMO's first error lines.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from functools import cache
+from pathlib import Path
+
+from cosim.errors import DataError, SimulationError
+
+
+@cache
+def sumo_home() -> Path:
+    """The SUMO installation folder (holds ``bin/``, ``tools/``, ``data/``)."""
+    try:
+        import sumo  # the eclipse-sumo wheel
+
+        home = getattr(sumo, "SUMO_HOME", None)
+        if home and (Path(home) / "bin").is_dir():
+            return Path(home)
+    except ImportError:
+        pass
+    env = os.environ.get("SUMO_HOME")
+    if env and (Path(env) / "bin").is_dir():
+        return Path(env)
+    exe = shutil.which("sumo")
+    if exe:
+        return Path(exe).resolve().parent.parent
+    raise SimulationError("SUMO is not installed: pip install eclipse-sumo (or set SUMO_HOME)")
+
+
+def binary(name: str) -> Path:
+    """Path of a SUMO binary (``sumo``, ``netconvert``, ``netgenerate``, ``polyconvert``)."""
+    for cand in (sumo_home() / "bin" / name, sumo_home() / "bin" / f"{name}.exe"):
+        if cand.is_file():
+            return cand
+    found = shutil.which(name)
+    if found:
+        return Path(found)
+    raise SimulationError(f"SUMO binary {name!r} not found under {sumo_home() / 'bin'}")
+
+
+def tool(relpath: str) -> Path:
+    """Path of a SUMO python tool, e.g. ``tool("randomTrips.py")``."""
+    p = sumo_home() / "tools" / relpath
+    if not p.is_file():
+        raise SimulationError(f"SUMO tool {relpath!r} not found under {sumo_home() / 'tools'}")
+    return p
+
+
+def typemap(name: str) -> Path:
+    """Path of a netconvert/polyconvert typemap, e.g. ``typemap("osmNetconvert.typ.xml")``."""
+    p = sumo_home() / "data" / "typemap" / name
+    if not p.is_file():
+        raise SimulationError(f"SUMO typemap {name!r} not found under {p.parent}")
+    return p
+
+
+def tool_env() -> dict[str, str]:
+    """Environment for SUMO subprocesses: ``SUMO_HOME`` set, python tools importing sumolib."""
+    env = dict(os.environ)
+    env["SUMO_HOME"] = str(sumo_home())
+    tools = str(sumo_home() / "tools")
+    env["PYTHONPATH"] = tools + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    return env
+
+
+def _error_lines(text: str, limit: int = 3) -> str:
+    lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
+    errs = [ln for ln in lines if ln.lower().startswith(("error", "fatal", "quitting"))]
+    picked = (errs or lines[-limit:])[:limit]
+    return "; ".join(picked) if picked else "no message"
+
+
+def run_tool(args: list[str | os.PathLike[str]], *, what: str, file: str | os.PathLike[str],
+             cwd: str | os.PathLike[str] | None = None, timeout_s: float = 600.0) -> str:
+    """Run a SUMO binary or python tool; return its stdout+stderr, or raise ``DataError`` naming ``file``.
+
+    ``args[0]`` is a binary path or a ``.py`` tool (run with this interpreter)."""
+    cmd = [str(a) for a in args]
+    if cmd[0].endswith(".py"):
+        cmd = [sys.executable, *cmd]
+    try:
+        proc = subprocess.run(cmd, cwd=cwd, env=tool_env(), capture_output=True, text=True,
+                              timeout=timeout_s, stdin=subprocess.DEVNULL)
+    except subprocess.TimeoutExpired:
+        raise DataError(f"{what} took longer than {timeout_s:g} s", file=file) from None
+    except OSError as exc:
+        raise DataError(f"{what} could not be started: {exc}", file=file) from None
+    out = (proc.stdout or "") + (proc.stderr or "")
+    if proc.returncode != 0:
+        how = f"crashed (signal {-proc.returncode})" if proc.returncode < 0 else f"failed (exit {proc.returncode})"
+        raise DataError(f"{what} {how}: {_error_lines(out)}", file=file)
+    return out
