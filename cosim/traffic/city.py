@@ -9,8 +9,6 @@ an OpenCellID CSV, GDs on open ground, a randomTrips pedestrian trip pool, UAV t
 
 from __future__ import annotations
 
-import math
-import os
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,20 +18,7 @@ import numpy as np
 from cosim.errors import DataError
 from cosim.traffic.netfile import pedestrian_network, strip_xml_header, write_bytes
 from cosim.traffic.raster import Grid
-from cosim.traffic.scenario_files import (
-    TEST_MCC,
-    TEST_MNC,
-    BuildReport,
-    choose_sites,
-    open_cells,
-    random_trips,
-    rooftop_candidates,
-    street_mask,
-    uav_tasks,
-    write_gds_csv,
-    write_sites_csv,
-    write_toml,
-)
+from cosim.traffic.scenario_files import BuildReport, ScenarioParams, finish_scenario, street_mask, sub_rng
 from cosim.traffic.sumo_tools import binary, run_tool
 from cosim.world.dsm import write_geotiff
 from cosim.world.geo import GeoFrame
@@ -63,10 +48,9 @@ class HeightDist:
 
 
 @dataclass(frozen=True)
-class CityParams:
+class CityParams(ScenarioParams):
     """Everything a procedural city is drawn from (the defaults give a mid-density 800 m grid city)."""
 
-    seed: int = 0
     size_m: float = 800.0
     origin: tuple[float, float] = (43.2630, -2.9350)  # lat, lon of the area's south-west corner
     # streets
@@ -82,42 +66,20 @@ class CityParams:
     speed_ms: float = 11.11
     # buildings
     lot_m: tuple[float, float] = (16.0, 34.0)  # lot width range (both axes)
-    setback_m: float = 2.0  # clearance between the sidewalk edge and a building
     alley_m: float = 2.0  # gap between neighbouring buildings
     density: float = 0.75  # share of lots built (the rest is open ground)
     heights: HeightDist = field(default_factory=HeightDist)
-    res_m: float = 1.0
-    # base stations
-    sites: int = 6
-    site_layout: str = "hex"
-    site_min_height_m: float = 12.0
-    # devices, demand, tasks
-    gd_count: int = 30
-    pd_min: int = 0
-    pd_max: int = 50
-    trips: int = 200  # randomTrips walks in the pool
-    uavs: int = 4
-    uav_min_trip_m: float = 400.0
-    uav_z_m: tuple[float, float] = (35.0, 60.0)
-    tick_s: float = 1.0
-    t_end_s: float = 300.0
 
     def check(self) -> None:
+        super().check()
         if self.layout not in LAYOUTS:
             raise ValueError(f"layout must be one of {LAYOUTS}, got {self.layout!r}")
         if not 100 <= self.size_m <= 5000:
             raise ValueError(f"size_m must be in [100, 5000], got {self.size_m}")
         if not 0 <= self.density <= 1:
             raise ValueError(f"density must be in [0, 1], got {self.density}")
-        if not 0 <= self.pd_min <= self.pd_max:
-            raise ValueError(f"need 0 <= pd_min <= pd_max, got {self.pd_min}, {self.pd_max}")
         if self.lot_m[0] <= self.alley_m or self.lot_m[1] < self.lot_m[0]:
             raise ValueError(f"lot_m must be an increasing range above alley_m, got {self.lot_m}")
-
-
-def _sub(seed: int, k: int) -> np.random.Generator:
-    """Independent generator for one part of the build (so parts do not shift each other's draws)."""
-    return np.random.default_rng([int(seed), 0xC17, k])
 
 
 # ---- streets ------------------------------------------------------------------------------------
@@ -162,7 +124,7 @@ def _superblock_edges(base: Path, p: CityParams) -> list[str]:
     """Inner streets (both directions) to remove, keeping every junction on at least two streets."""
     import xml.etree.ElementTree as ET
 
-    rng = _sub(p.seed, 1)
+    rng = sub_rng(p.seed, 1)
     streets: dict[tuple[str, str], list[str]] = {}
     degree: dict[str, int] = {}
     for e in ET.parse(base).getroot().iter("edge"):
@@ -196,7 +158,7 @@ def _breaks(rng: np.random.Generator, lo: float, hi: float, length: float) -> np
 
 def buildings(p: CityParams, grid: Grid, street: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(height (ny, nx) float32, building label (ny, nx) int) for lots off the streets."""
-    rng = _sub(p.seed, 2)
+    rng = sub_rng(p.seed, 2)
     xb = _breaks(rng, p.lot_m[0], p.lot_m[1], p.size_m)
     yb = _breaks(rng, p.lot_m[0], p.lot_m[1], p.size_m)
     xc, yc = grid.centres()
@@ -228,11 +190,7 @@ def build_city(out_dir: str | Path, params: CityParams | None = None, *, name: s
     p.check()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    name = name or out.name
-    toml_path = out / "scenario.toml"
     net_path = out / "city.net.xml.gz"
-    cells = Path(cells_csv) if cells_csv is not None else out / "cells.csv"
-    frame = GeoFrame(*p.origin)
     with tempfile.TemporaryDirectory(prefix="cosim-city-") as tmp:
         offset = _netgenerate(p, net_path, Path(tmp))
     ped = pedestrian_network(net_path, geometry=True)
@@ -246,65 +204,24 @@ def build_city(out_dir: str | Path, params: CityParams | None = None, *, name: s
     bounds = (0.0, 0.0, p.size_m, p.size_m)
     grid = Grid.over(bounds, p.res_m)
     assert ped.geometry is not None
-    street = street_mask(ped.geometry, to_local, grid, p.setback_m)
-    height, label = buildings(p, grid, street)
+    height, label = buildings(p, grid, street_mask(ped.geometry, to_local, grid, p.setback_m))
     dsm_path = out / "dsm.tif"
     dtype = np.uint8 if height.max() < 256 else np.uint16
     write_geotiff(dsm_path, np.ascontiguousarray(height[::-1]).astype(dtype), 0.0, p.size_m, p.res_m, p.res_m)
-
-    cands = rooftop_candidates(height, label, grid, p.site_min_height_m, min_cells=int(100 / p.res_m**2))
-    sites = choose_sites(cands, p.sites, p.site_layout, bounds, _sub(p.seed, 3), min_sep_m=0.5 * p.size_m
-                         / max(1.0, math.sqrt(p.sites)))
-    if len(sites) == 0:
-        raise DataError(f"no rooftop of at least {p.site_min_height_m:g} m for a base station", file=dsm_path)
-    write_sites_csv(cells, sites[:, :2], frame)
-
-    open_ground = (height == 0) & ~street
-    gds = open_cells(open_ground, grid, _sub(p.seed, 4), p.gd_count, "ground devices", dsm_path)
-    write_gds_csv(out / "gds.csv", gds)
-    # UAV start/destination points: open ground at least 5 m from any building
-    clear = height == 0
-    k = int(math.ceil(5.0 / p.res_m))
-    for dy in (-k, 0, k):
-        for dx in (-k, 0, k):
-            clear &= np.roll(np.roll(height == 0, dy, 0), dx, 1)
-    start, dest = uav_tasks(clear, grid, _sub(p.seed, 5), p.uavs, p.uav_min_trip_m, p.uav_z_m, toml_path)
-
-    routes = out / "pedestrians.rou.xml"
-    random_trips(net_path, routes, p.seed, p.trips)
-
-    rel_cells = Path(_relpath(cells, out))
-    write_toml(toml_path, {
-        "name": name,
-        "description": description or f"procedural city ({p.layout}), seed {p.seed}",
-        "seed": p.seed,
-    }, {
-        "origin": {"lat": p.origin[0], "lon": p.origin[1], "alt_m": 0.0},
-        "area": {"x_min_m": 0.0, "x_max_m": p.size_m, "y_min_m": 0.0, "y_max_m": p.size_m},
-        "dsm": {"file": dsm_path.name, "kind": "surface", "crs": "local", "resolution_m": p.res_m},
-        "base_stations": {"file": rel_cells.as_posix(), "radio": ["LTE"], "mcc": [TEST_MCC], "mnc": [TEST_MNC]},
-        "sumo": {"net": net_path.name, "routes": [routes.name], "offset_m": [float(offset[0]), float(offset[1])],
-                 "pd_min": p.pd_min, "pd_max": p.pd_max, "device_height_m": 1.5},
-        "ground_devices": {"file": "gds.csv", "height_m": 1.0},
-        "uavs": {"count": p.uavs, "start_m": start.tolist(), "destination_m": dest.tolist(),
-                 "altitude_min_m": 30.0, "altitude_max_m": 120.0},
-        "episode": {"tick_s": p.tick_s, "t_end_s": p.t_end_s, "d_end_m": 10.0},
-    }, header=f"Generated by cosim.traffic.city.build_city from seed {p.seed} ({p.layout} layout).\n"
-              "Edit the builder parameters and rebuild rather than this file.")
     built = label > 0
     facts = {
         "streets": f"{p.layout}, {len(ped.edges)} walkable edges, {ped.n_crossings} crossings, "
                    f"{ped.walkable_length_m / 1000:.1f} km of sidewalk",
-        "buildings": f"{len(np.unique(label[built]))} on {100 * built.mean():.1f}% of the area, "
-                     f"height {height[built].min():.0f}..{height[built].max():.0f} m "
-                     f"(median {np.median(height[built]):.0f})" if built.any() else "none",
-        "sites": f"{len(sites)} rooftop sites ({p.site_layout}), {3 * len(sites)} LTE cells -> {cells.name}",
-        "devices": f"{p.gd_count} GDs; PDs held in [{p.pd_min}, {p.pd_max}] from {p.trips} randomTrips walks",
+        "buildings": (f"{len(np.unique(label[built]))} on {100 * built.mean():.1f}% of the area, height "
+                      f"{height[built].min():.0f}..{height[built].max():.0f} m (median {np.median(height[built]):.0f})"
+                      if built.any() else "none"),
     }
-    files = [toml_path, net_path, routes, dsm_path, out / "gds.csv", cells]
-    return BuildReport(toml_path, files, facts)
-
-
-def _relpath(target: Path, start: Path) -> str:
-    return os.path.relpath(target.resolve(), start.resolve())
-
+    return finish_scenario(
+        out, p, name=name or out.name, description=description or f"procedural city ({p.layout}), seed {p.seed}",
+        header=f"Generated by cosim.traffic.city.build_city from seed {p.seed} ({p.layout} layout).\n"
+               "Edit the builder parameters and rebuild rather than this file.",
+        frame=GeoFrame(*p.origin), bounds=bounds, net_path=net_path, offset_m=offset, ped=ped, to_local=to_local,
+        obj_h=height, ground=None, label=label,
+        dsm_table={"file": dsm_path.name, "kind": "surface", "crs": "local", "resolution_m": p.res_m},
+        cells_in=None, cells_out=Path(cells_csv) if cells_csv is not None else out / "cells.csv",
+        files=[net_path, dsm_path], facts=facts)

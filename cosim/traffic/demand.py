@@ -87,15 +87,17 @@ class HoldDemand:
     """Keeps the person count in ``[pd_min, pd_max]``; call :meth:`reset` then :meth:`tick` each step."""
 
     def __init__(self, api: Any, ped: PedestrianNetwork, pd_min: int, pd_max: int, step_s: float,
-                 n_slots: int, params: HoldParams | None = None, pool: TripPool | None = None):
+                 n_slots: int, params: HoldParams | None = None, pool: TripPool | None = None,
+                 walk_edges: np.ndarray | None = None):
         if not 0 <= pd_min <= pd_max:
             raise ValueError(f"need 0 <= pd_min <= pd_max, got {pd_min}, {pd_max}")
         self.api = api
         self.p = params or HoldParams()
         self.pd_min, self.pd_max = int(pd_min), int(pd_max)
         self.step_s = float(step_s)
-        main = ped.main
-        keep = ped.component == main
+        keep = ped.walk_edges() if walk_edges is None else walk_edges
+        if not keep.any():
+            raise DataError("no walkable edge to start or end a walk on", file=ped.path)
         self.edges = [e for e, k in zip(ped.edges, keep, strict=True) if k]
         self.length = {e: float(v) for e, v in zip(ped.edges, ped.lengths, strict=True)}
         w = np.cumsum(ped.lengths[keep])

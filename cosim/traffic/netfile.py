@@ -14,6 +14,7 @@ import io
 import os
 import xml.etree.ElementTree as ET
 import xml.parsers.expat
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -97,12 +98,13 @@ class PedestrianNetwork:
 
     ``edges``/``lengths``: every normal edge with a pedestrian lane (length of its longest one);
     ``component``: a label per edge, equal labels = mutually reachable on foot; ``main``: the label
-    of the largest component by walkable length."""
+    of the largest component by walkable length; ``bbox``: each edge's extent in net coordinates."""
 
     path: str
     edges: list[str]
     lengths: np.ndarray
     component: np.ndarray
+    bbox: np.ndarray  # (n, 4) xmin, ymin, xmax, ymax of the edge's pedestrian lanes, net coordinates
     has_walkingareas: bool
     n_crossings: int
     location: SumoNetLocation | None = None
@@ -129,6 +131,24 @@ class PedestrianNetwork:
     def walkable_length_m(self) -> float:
         return float(self.lengths.sum())
 
+    def inside(self, to_local: Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]],
+               bounds: tuple[float, float, float, float]) -> np.ndarray:
+        """(n,) bool: edges whose extent, mapped by ``to_local``, lies inside ``bounds`` (x0, y0, x1, y1)."""
+        b = self.bbox
+        if len(b) == 0:
+            return np.zeros(0, bool)
+        xa, ya = to_local(b[:, 0], b[:, 1])
+        xb, yb = to_local(b[:, 2], b[:, 3])
+        x0, y0, x1, y1 = bounds
+        ok = np.isfinite(xa) & np.isfinite(xb)
+        return ok & (np.minimum(xa, xb) >= x0) & (np.maximum(xa, xb) <= x1) & (np.minimum(ya, yb) >= y0) & (
+            np.maximum(ya, yb) <= y1)
+
+    def walk_edges(self, allowed: np.ndarray | None = None) -> np.ndarray:
+        """(n,) bool: edges to start and end walks on: the main component (and ``allowed``)."""
+        keep = self.component == self.main
+        return keep if allowed is None else keep & allowed
+
 
 def pedestrian_network(path: str | os.PathLike[str], *, geometry: bool = False) -> PedestrianNetwork:
     """Parse a SUMO network into its :class:`PedestrianNetwork` (and lane geometry if asked)."""
@@ -136,6 +156,7 @@ def pedestrian_network(path: str | os.PathLike[str], *, geometry: bool = False) 
     normal: dict[str, tuple[str, str]] = {}  # edge -> (from junction, to junction)
     ped_lanes: dict[str, str] = {}  # pedestrian lane id -> edge id (any function)
     lane_len: dict[str, float] = {}
+    lane_box: dict[str, tuple[float, float, float, float]] = {}
     kind: dict[str, str] = {}
     conns: list[tuple[str, str]] = []
     geom = LaneGeom() if geometry else None
@@ -161,6 +182,12 @@ def pedestrian_network(path: str | os.PathLike[str], *, geometry: bool = False) 
                         if ped:
                             ped_lanes[lid] = cur_edge
                             lane_len[lid] = float(elem.get("length", "0"))
+                            if not cur_func and elem.get("shape"):
+                                sh = _shape(elem.get("shape", ""))
+                                box = (sh[:, 0].min(), sh[:, 1].min(), sh[:, 0].max(), sh[:, 1].max())
+                                old = lane_box.get(cur_edge)
+                                lane_box[cur_edge] = box if old is None else (
+                                    min(old[0], box[0]), min(old[1], box[1]), max(old[2], box[2]), max(old[3], box[3]))
                         if geom is not None and cur_func != "internal" and elem.get("shape"):
                             geom.shapes.append(_shape(elem.get("shape", "")))
                             geom.widths.append(float(elem.get("width", "3.2")))
@@ -229,7 +256,9 @@ def pedestrian_network(path: str | os.PathLike[str], *, geometry: bool = False) 
             edge_len[e] = max(edge_len.get(e, 0.0), lane_len[lid])
     edges = sorted(edge_len)
     comp = np.array([find(index[e]) for e in edges], dtype=np.int64)
-    return PedestrianNetwork(str(p), edges, np.array([edge_len[e] for e in edges]), comp, has_wa,
+    nan4 = (np.nan,) * 4
+    bbox = np.array([lane_box.get(e, nan4) for e in edges], dtype=np.float64).reshape(-1, 4)
+    return PedestrianNetwork(str(p), edges, np.array([edge_len[e] for e in edges]), comp, bbox, has_wa,
                              sum(1 for k in kind.values() if k == "crossing"), location, geom)
 
 

@@ -132,7 +132,8 @@ class PedestrianSession:
                  max_persons: int | None = None, device_height_m: float = 1.5,
                  frame: SumoFrame | None = None, demand: str = "hold", backend: str = "libsumo",
                  model: str = "striping", ground_m: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
-                 hold: HoldParams | None = None, sumo_args: Sequence[str] = ()):
+                 hold: HoldParams | None = None, area: tuple[float, float, float, float] | None = None,
+                 sumo_args: Sequence[str] = ()):
         if demand not in DEMANDS:
             raise ValueError(f"demand must be one of {DEMANDS}, got {demand!r}")
         if backend not in BACKENDS:
@@ -165,9 +166,6 @@ class PedestrianSession:
         self.ped = _cached_network(self.net)
         if not self.ped.main_edges:
             raise DataError("the network has no walkable edge (no lane allows pedestrians)", file=self.net)
-        self.pool: TripPool | None = None
-        if demand == "hold" and self.routes:
-            self.pool = read_trip_pool(self.routes, set(self.ped.main_edges))
         loc = self.ped.location or net_location(self.net)
         if frame is None:
             frame = SumoFrame(loc, GeoFrame(0.0, 0.0)) if not loc.georeferenced else None
@@ -175,6 +173,14 @@ class PedestrianSession:
                 raise ValueError("a georeferenced network needs frame= (SumoFrame to the scenario's local frame)")
         self.frame = frame
         self._M, self._add = self._frame_map(frame)
+        self.walk_edges = self.ped.walk_edges(None if area is None else self.ped.inside(self.net_to_local, area))
+        if demand == "hold" and not self.walk_edges.any():
+            raise DataError(f"no walkable edge of the main walkable component lies inside the area {area}",
+                            file=self.net)
+        self.pool: TripPool | None = None
+        if demand == "hold" and self.routes:
+            ok = {e for e, k in zip(self.ped.edges, self.walk_edges, strict=True) if k}
+            self.pool = read_trip_pool(self.routes, ok)
 
         n = self.max_persons
         self.state = PDState(np.zeros((n, 3)), np.zeros(n, bool), np.zeros(n, bool), [None] * n)
@@ -191,9 +197,16 @@ class PedestrianSession:
         gframe = GeoFrame(scenario.origin.lat, scenario.origin.lon, scenario.origin.alt_m)
         frame = SumoFrame(net_location(s.net), gframe, s.offset_m)
         kw.setdefault("demand", getattr(s, "demand", "hold"))
+        kw.setdefault("area", scenario.area.bounds)
         return cls(s.net, routes=s.routes, step_s=scenario.episode.tick_s,
                    seed=scenario.seed if seed is None else seed, pd_min=s.pd_min, pd_max=s.pd_max,
                    device_height_m=s.device_height_m, frame=frame, **kw)
+
+    def net_to_local(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Net x, y -> local x, y by the session's (affine) frame map, vectorised."""
+        xy = np.column_stack([np.asarray(x, float), np.asarray(y, float), np.zeros(np.size(x))])
+        out = (xy if self._M is None else xy @ self._M) + self._add
+        return out[:, 0], out[:, 1]
 
     # ---- frame ----------------------------------------------------------------------------------
     def _frame_map(self, frame: SumoFrame) -> tuple[np.ndarray | None, np.ndarray]:
@@ -348,7 +361,7 @@ class PedestrianSession:
         if self.demand == "hold":
             if self._hold is None or self._hold.api is not api:
                 self._hold = HoldDemand(api, self.ped, self.pd_min, self.pd_max, self.step_s, self.max_persons,
-                                        self.hold_params, self.pool)
+                                        self.hold_params, self.pool, self.walk_edges)
             self._hold.reset(self.seed)
         self._advance()
         self.state.tick = 0

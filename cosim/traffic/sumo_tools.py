@@ -66,9 +66,12 @@ def typemap(name: str) -> Path:
 
 
 def tool_env() -> dict[str, str]:
-    """Environment for SUMO subprocesses: ``SUMO_HOME`` set, python tools importing sumolib."""
+    """Environment for SUMO subprocesses: ``SUMO_HOME`` and SUMO's PROJ data set, tools importing sumolib."""
     env = dict(os.environ)
     env["SUMO_HOME"] = str(sumo_home())
+    proj = sumo_home() / "data" / "proj"
+    if (proj / "proj.db").is_file():  # the PROJ database matching SUMO's own PROJ library
+        env["PROJ_DATA"] = env["PROJ_LIB"] = str(proj)
     tools = str(sumo_home() / "tools")
     env["PYTHONPATH"] = tools + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     return env
