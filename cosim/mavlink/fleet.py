@@ -1,0 +1,500 @@
+"""The fleet: n PX4-like vehicles (sysid ``sysid_base + i``, compid 1) behind shared transports.
+
+Per tick the co-simulation loop calls, in this order::
+
+    fleet.publish_state(t_sim_s, pos_enu, vel_enu, battery_frac)   # the env's state after its last step
+    policy_link.send_actions(vel_enu, power_split)                 # the policy's action, as MAVLink
+    fleet.poll()                                                   # parse + dispatch everything, send telemetry
+    cmds = fleet.commands()                                        # per-UAV velocity / controller / power split
+    env.step(cmds.vel_enu, cmds.power_split)
+
+Vehicles integrate no physics. Only the in-process policy link runs on sim time (its setpoint
+freshness, its telemetry, if asked for); UDP links run on wall time (``clock``), so HEARTBEATs keep
+flowing at 1 Hz whatever the sim's pace. With only the in-process link, a run is deterministic: the
+same actions give the same commands and byte-identical frames.
+"""
+
+from __future__ import annotations
+
+import math
+import select
+import time
+from collections import deque
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink2
+
+from cosim.errors import CosimError
+from cosim.mavlink import px4
+from cosim.mavlink.policy import POLICY_COMPID, POLICY_SYSID, POLICY_TRANSPORT, PolicyLink
+from cosim.mavlink.px4 import Mode
+from cosim.mavlink.signing import Signing, signing_timestamp_now
+from cosim.mavlink.transport import Address, Endpoint, InProcTransport, Transport, UdpTransport
+from cosim.mavlink.vehicle import ACCEPTED, DENIED, Command, Control, FleetState, Source, Vehicle, default_voltage
+from cosim.world.geo import GeoFrame
+
+MAVFTP_NAK = 129
+MAVFTP_ERR_FILE_NOT_FOUND = 10
+
+
+class Frame(NamedTuple):
+    """One MAVLink frame as sent or received, for recording."""
+
+    t_wall: float  # the fleet's clock (time.monotonic by default) when it was handled
+    direction: str  # "in" | "out"
+    transport: str  # "policy" or an endpoint's name
+    sysid: int  # the vehicle: sender ("out"), or target ("in"; 0 = broadcast or untargeted)
+    data: bytes
+
+
+@dataclass(frozen=True)
+class FleetCommands:
+    """What the vehicles ask of the env this tick. Arrays are indexed by UAV (sysid - sysid_base)."""
+
+    t_sim_s: float
+    vel_enu: np.ndarray  # (n, 3) m/s: the setpoint to apply (zero when disarmed or holding on target)
+    power_split: np.ndarray  # (n, m): the latest decoded power split per UAV (zeros until one arrives)
+    controller: tuple[Control, ...]  # per UAV: policy / offboard / hold / takeoff / land / rtl / disarmed
+    policy: np.ndarray  # (n,) bool: controller == POLICY
+    armed: np.ndarray  # (n,) bool
+    mode: tuple[str, ...]  # PX4 mode name per UAV ("OFFBOARD", "AUTO.LOITER", ...)
+    owner: tuple[str | None, ...]  # OFFBOARD setpoint owner per UAV ("policy:190/191", "gcs:255/190"), else None
+
+
+def _validate_sysids(sysid_base: int, n: int) -> list[int]:
+    ids = list(range(int(sysid_base), int(sysid_base) + n))
+    bad = [i for i in ids if not 1 <= i <= 254 or i in px4.RESERVED_SYSIDS or i == POLICY_SYSID]
+    if bad:
+        raise CosimError(f"vehicle sysids {ids[0]}..{ids[-1]} include reserved or invalid ids {bad} "
+                         f"(0, 245, 255 and the policy's {POLICY_SYSID} are taken)", field="mavlink.sysid_base")
+    return ids
+
+
+def _rates(rates: dict[str, float] | None) -> dict[str, float]:
+    out = dict(px4.DEFAULT_RATES_HZ)
+    for name, hz in (rates or {}).items():
+        if name not in px4.STREAMABLE:
+            raise CosimError(f"unknown telemetry stream {name!r}; known: {sorted(px4.STREAMABLE)}",
+                             field="mavlink.rates")
+        try:
+            hz = float(hz)
+        except (TypeError, ValueError):
+            raise CosimError(f"{name}: expected a rate in Hz, got {hz!r}", field="mavlink.rates") from None
+        if not (0.0 <= hz <= px4.MAX_RATE_HZ) or (name == "HEARTBEAT" and hz != 1.0):
+            raise CosimError(f"{name}: rate must be 0..{px4.MAX_RATE_HZ} Hz (HEARTBEAT: 1 Hz), got {hz}",
+                             field="mavlink.rates")
+        out[name] = hz
+    return out
+
+
+class Fleet:
+    """n MAVLink vehicles over an in-process policy link and UDP endpoints (loopback unless allowed).
+
+    ``endpoints``: ``Endpoint``s or strings (``"gcs=udpout:127.0.0.1:14550"``, see ``Endpoint.parse``);
+    ``signing``: MAVLink 2 signing on the UDP links; ``rates``: Hz per telemetry stream on UDP links
+    (defaults ``px4.DEFAULT_RATES_HZ``); ``n_power``: width m of the power split.
+    """
+
+    def __init__(self, frame: GeoFrame, home_enu: np.ndarray | Sequence[Sequence[float]], *, sysid_base: int = 1,
+                 endpoints: Iterable[Endpoint | str] = (), signing: Signing | None = None,
+                 rates: dict[str, float] | None = None, n_power: int = 0,
+                 clock: Callable[[], float] = time.monotonic, allow_remote: bool = False,
+                 record_frames: bool = True, record_limit: int = 200_000):
+        home = np.asarray(home_enu, dtype=float)
+        if home.ndim != 2 or home.shape[1] != 3 or home.shape[0] < 1 or not np.all(np.isfinite(home)):
+            raise ValueError(f"home_enu must be a finite (n, 3) array, got shape {home.shape}")
+        if not 0 <= int(n_power) <= 255:
+            raise CosimError(f"power split width must be 0..255, got {n_power}", field="mavlink.n_power")
+        self.n = home.shape[0]
+        self.sysids = _validate_sysids(sysid_base, self.n)
+        self.sysid_base = int(sysid_base)
+        self.frame = frame
+        self.signing = signing
+        self._clock = clock
+        self._udp_rates = _rates(rates)
+        self.state = FleetState(frame, home, int(n_power))
+        self.policy_source: Source | None = None
+        self.vehicles = [Vehicle(i, s, self.state, self._link_now, None) for i, s in enumerate(self.sysids)]
+        self._by_sysid = {v.sysid: v for v in self.vehicles}
+        self._transports: dict[str, Transport] = {}
+        self._encoders: dict[tuple[int, str], mavlink2.MAVLink] = {}
+        self._frames: deque[Frame] | None = deque(maxlen=record_limit) if record_frames else None
+        self.counters = {"frames_overflow": 0, "setpoints_rejected": 0, "splits_rejected": 0, "commands": 0,
+                         "commands_refused": 0}
+        self._handlers: dict[str, Callable[[Transport, Source, Address | None, Any], None]] = {
+            "COMMAND_LONG": self._on_command, "COMMAND_INT": self._on_command,
+            "SET_POSITION_TARGET_LOCAL_NED": self._on_setpoint, "SET_MODE": self._on_set_mode,
+            "TUNNEL": self._on_tunnel, "PARAM_REQUEST_LIST": self._on_param_list,
+            "PARAM_REQUEST_READ": self._on_param_read, "PARAM_SET": self._on_param_set,
+            "MISSION_REQUEST_LIST": self._on_mission_list, "MISSION_COUNT": self._on_mission_count,
+            "MISSION_CLEAR_ALL": self._on_mission_clear, "MISSION_REQUEST_INT": self._on_mission_request,
+            "MISSION_REQUEST": self._on_mission_request, "FILE_TRANSFER_PROTOCOL": self._on_ftp,
+            "PING": self._on_ping, "TIMESYNC": self._on_timesync,
+        }
+        try:
+            for ep in endpoints:
+                e = ep if isinstance(ep, Endpoint) else Endpoint.parse(ep)
+                if e.name in self._transports or e.name == POLICY_TRANSPORT:
+                    raise CosimError(f"duplicate MAVLink endpoint name {e.name!r}", field="mavlink.endpoints")
+                self._add_transport(UdpTransport(e, signing=signing, allow_remote=allow_remote, clock=clock),
+                                    self._udp_rates)
+        except BaseException:
+            self.close()
+            raise
+
+    # ------------------------------------------------------------ set-up
+    def _add_transport(self, tr: Transport, rates: dict[str, float]) -> None:
+        self._transports[tr.name] = tr
+        now = self._link_now(tr.name)
+        for v in self.vehicles:
+            v.add_link(tr.name, rates, now)
+            enc = mavlink2.MAVLink(None, v.sysid, px4.VEHICLE_COMPID)
+            if isinstance(tr, UdpTransport) and self.signing is not None:
+                self.signing.setup_encoder(enc)
+            self._encoders[(v.index, tr.name)] = enc
+
+    def policy_link(self, sysid: int = POLICY_SYSID, compid: int = POLICY_COMPID) -> PolicyLink:
+        """The policy's in-process link (one per fleet): see ``PolicyLink``."""
+        if POLICY_TRANSPORT in self._transports:
+            raise RuntimeError("this fleet already has a policy link")
+        if sysid in self._by_sysid or not 1 <= sysid <= 254:
+            raise CosimError(f"policy sysid {sysid} collides with a vehicle or is invalid",
+                             field="mavlink.policy_sysid")
+        tr = InProcTransport(POLICY_TRANSPORT)
+        self._add_transport(tr, {})
+        self.policy_source = Source(POLICY_TRANSPORT, int(sysid), int(compid))
+        for v in self.vehicles:
+            v.policy = self.policy_source
+        return PolicyLink(self, tr, self.policy_source)
+
+    def endpoint_address(self, name: str) -> Address:
+        """The local (host, port) an endpoint's socket is bound to."""
+        tr = self._transports[name]
+        if not isinstance(tr, UdpTransport):
+            raise KeyError(name)
+        return tr.local_address
+
+    @property
+    def transports(self) -> dict[str, Transport]:
+        return dict(self._transports)
+
+    def close(self) -> None:
+        for tr in getattr(self, "_transports", {}).values():
+            tr.close()
+
+    def __enter__(self) -> Fleet:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def reset(self, home_enu: np.ndarray | None = None) -> None:
+        """New episode: every vehicle disarmed in HOLD, setpoints and splits cleared, sim time 0."""
+        self.state.set_home(self.state.home if home_enu is None else np.asarray(home_enu, float))
+        for v in self.vehicles:
+            v.reset()
+        for name in self._transports:
+            now = self._link_now(name)
+            for v in self.vehicles:
+                for entry in v.streams.get(name, {}).values():
+                    entry[1] = now
+
+    # ------------------------------------------------------------- state
+    def _link_now(self, name: str) -> float:
+        if name == POLICY_TRANSPORT:
+            return self.state.t_sim
+        return self._clock()
+
+    @property
+    def t_sim_s(self) -> float:
+        return self.state.t_sim
+
+    def publish_state(self, t_sim_s: float, pos_enu: np.ndarray, vel_enu: np.ndarray, battery_frac: np.ndarray,
+                      *, battery_voltage_v: np.ndarray | None = None, heading_rad: np.ndarray | None = None,
+                      ground_z_m: np.ndarray | None = None) -> None:
+        """The env's latest state: positions and velocities (n, 3) ENU, battery fraction (n,) in [0, 1].
+
+        ``heading_rad``: compass heading (0 north, clockwise); default: the course when moving faster
+        than 0.3 m/s, else unchanged. ``ground_z_m``: ground height under each UAV for landing
+        detection; default: its home height.
+        """
+        st = self.state
+        n = self.n
+        pos = np.asarray(pos_enu, dtype=float).reshape(n, 3)
+        vel = np.asarray(vel_enu, dtype=float).reshape(n, 3)
+        bat = np.asarray(battery_frac, dtype=float).reshape(n)
+        if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(vel)) and np.all(np.isfinite(bat))
+                and math.isfinite(t_sim_s)):
+            raise ValueError("publish_state: non-finite state")
+        st.t_sim = float(t_sim_s)
+        st.pos = pos.copy()
+        st.vel = vel.copy()
+        st.battery = bat.copy()
+        st.voltage = (default_voltage(bat) if battery_voltage_v is None
+                      else np.asarray(battery_voltage_v, dtype=float).reshape(n).copy())
+        if ground_z_m is not None:
+            st.ground_z = np.asarray(ground_z_m, dtype=float).reshape(n).copy()
+        if heading_rad is not None:
+            st.heading = np.asarray(heading_rad, dtype=float).reshape(n).copy()
+        else:
+            moving = np.hypot(vel[:, 0], vel[:, 1]) > 0.3
+            if moving.any():
+                st.heading = np.where(moving, np.arctan2(vel[:, 0], vel[:, 1]), st.heading)
+        st.have_state = True
+        st.invalidate()
+
+    def commands(self) -> FleetCommands:
+        """Per UAV: the velocity its mode asks for (ENU), who controls it, the latest power split."""
+        vel = np.zeros((self.n, 3))
+        ctrl = []
+        for v in self.vehicles:
+            vel[v.index] = v.velocity_enu()
+            ctrl.append(v.control)
+        split = (np.stack([v.power_split for v in self.vehicles]) if self.state.n_power
+                 else np.zeros((self.n, 0)))
+        return FleetCommands(
+            self.state.t_sim, vel, split, tuple(ctrl),
+            np.array([c is Control.POLICY for c in ctrl]), np.array([v.armed for v in self.vehicles]),
+            tuple(v.mode.px4_name for v in self.vehicles),
+            tuple(None if v.owner is None else str(v.owner) for v in self.vehicles))
+
+    @property
+    def stats(self) -> dict[str, dict[str, int]]:
+        """Counters per transport (``LinkStats``) plus ``"fleet"``."""
+        out = {name: tr.stats.as_dict() for name, tr in self._transports.items()}
+        fleet = dict(self.counters)
+        fleet["setpoints_ignored"] = sum(v.setpoints_ignored for v in self.vehicles)
+        out["fleet"] = fleet
+        return out
+
+    def drain_frames(self) -> list[Frame]:
+        """Frames in and out since the last call (oldest first)."""
+        if self._frames is None:
+            return []
+        out = list(self._frames)
+        self._frames.clear()
+        return out
+
+    def _record(self, direction: str, tr: str, sysid: int, data: bytes) -> None:
+        fr = self._frames
+        if fr is not None:
+            if len(fr) == fr.maxlen:
+                self.counters["frames_overflow"] += 1
+            fr.append(Frame(self._clock(), direction, tr, sysid, bytes(data)))
+
+    # -------------------------------------------------------------- I/O
+    def poll(self) -> None:
+        """Non-blocking: read and dispatch every link, update modes, send due telemetry and heartbeats."""
+        wall = self._clock()
+        for tr in self._transports.values():
+            for data, addr in tr.recv():
+                self.feed_datagram(tr.name, data, addr)
+        for v in self.vehicles:
+            v.update()
+        self._send_events(wall)
+        self._send_telemetry(wall)
+
+    def wait(self, timeout_s: float) -> None:
+        """Serve the links until ``timeout_s`` has passed on the clock (use in place of sleep when pacing)."""
+        deadline = self._clock() + max(0.0, timeout_s)
+        socks = [tr.sock for tr in self._transports.values() if isinstance(tr, UdpTransport)]
+        while True:
+            self.poll()
+            left = deadline - self._clock()
+            if left <= 0:
+                return
+            step = min(left, 0.02)
+            if socks:
+                select.select(socks, [], [], step)
+            else:
+                time.sleep(step)
+
+    def feed_datagram(self, transport: str, data: bytes, addr: Address | None = None) -> None:
+        """Handle one datagram as if it had arrived on ``transport`` from ``addr``."""
+        tr = self._transports[transport]
+        st = tr.stats
+        st.rx_datagrams += 1
+        for msg in tr.parser.parse(bytes(data), st):
+            src = Source(tr.name, msg.get_srcSystem(), msg.get_srcComponent())
+            if src.sysid in self._by_sysid:
+                st.own_echo += 1
+                continue
+            st.rx_frames += 1
+            tr.note_client(addr, self._clock())
+            target = getattr(msg, "target_system", 0)
+            self._record("in", tr.name, target if target in self._by_sysid else 0, msg.get_msgbuf())
+            handler = self._handlers.get(msg.get_type())
+            if handler is not None:
+                handler(tr, src, addr, msg)
+
+    def _pack(self, v: Vehicle, tr: Transport, msg: Any) -> bytes:
+        enc = self._encoders[(v.index, tr.name)]
+        if enc.signing.sign_outgoing:  # keep the signing clock at least at wall time (receivers check it)
+            enc.signing.timestamp = max(enc.signing.timestamp, signing_timestamp_now())
+        data = msg.pack(enc)
+        enc.seq = (enc.seq + 1) & 0xFF
+        self._record("out", tr.name, v.sysid, data)
+        return data
+
+    def _reply(self, tr: Transport, v: Vehicle, addr: Address | None, msg: Any) -> None:
+        tr.send(self._pack(v, tr, msg), addr)
+
+    def _broadcast(self, tr: Transport, v: Vehicle, msg: Any, dests: list[Address | None]) -> None:
+        data = self._pack(v, tr, msg)
+        for d in dests:
+            tr.send(data, d)
+
+    def _send_telemetry(self, wall: float) -> None:
+        for tr in self._transports.values():
+            now = self._link_now(tr.name)
+            dests = None
+            for v in self.vehicles:
+                for name, entry in v.streams.get(tr.name, {}).items():
+                    if now < entry[1]:
+                        continue
+                    entry[1] += entry[0]
+                    if entry[1] <= now:
+                        entry[1] = now + entry[0]
+                    if dests is None:
+                        dests = tr.destinations(wall)
+                    if not dests:
+                        continue
+                    msg = v.build(name)
+                    if msg is not None:
+                        self._broadcast(tr, v, msg, dests)
+
+    def _send_events(self, wall: float) -> None:
+        for v in self.vehicles:
+            if not v.events:
+                continue
+            for tr in self._transports.values():
+                if isinstance(tr, UdpTransport):
+                    dests = tr.destinations(wall)
+                    for sev, text in v.events:
+                        if dests:
+                            self._broadcast(tr, v, mavlink2.MAVLink_statustext_message(sev, text.encode(), 0, 0),
+                                            dests)
+            v.events.clear()
+
+    # --------------------------------------------------------- dispatch
+    def _targets(self, tr: Transport, sysid: int, compid: int | None, *, broadcast: bool) -> list[Vehicle]:
+        """PX4's rule: exact sysid and compid 1 or 0 (MAV_COMP_ID_ALL); sysid 0 only where PX4 allows it."""
+        if compid is not None and compid not in (0, px4.VEHICLE_COMPID):
+            tr.stats.wrong_target += 1
+            return []
+        if sysid == 0 and broadcast:
+            return self.vehicles
+        v = self._by_sysid.get(sysid)
+        if v is None:
+            tr.stats.wrong_target += 1
+            return []
+        return [v]
+
+    def _ack(self, tr: Transport, v: Vehicle, addr: Address | None, src: Source, command: int, result: int) -> None:
+        self.counters["commands"] += 1
+        if result != ACCEPTED:
+            self.counters["commands_refused"] += 1
+        self._reply(tr, v, addr, mavlink2.MAVLink_command_ack_message(command, result, 0, 0, src.sysid, src.compid))
+
+    def _on_command(self, tr: Transport, src: Source, addr: Address | None, m: Any) -> None:
+        cmd = Command.from_long(m) if m.get_type() == "COMMAND_LONG" else Command.from_int(m)
+        broadcast = cmd.command in (mavlink2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
+                                    mavlink2.MAV_CMD_REQUEST_PROTOCOL_VERSION)
+        compid = None if broadcast and m.target_system == 0 else m.target_component
+        for v in self._targets(tr, m.target_system, compid, broadcast=broadcast):
+            result, extra = v.handle_command(cmd, src, tr.name)
+            self._ack(tr, v, addr, src, cmd.command, result)
+            for msg in extra:
+                self._reply(tr, v, addr, msg)
+
+    def _on_set_mode(self, tr: Transport, src: Source, addr: Address | None, m: Any) -> None:
+        for v in self._targets(tr, m.target_system, None, broadcast=False):
+            if not m.base_mode & mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+                result = DENIED
+            else:
+                result = v.request_mode(Mode.from_custom_mode(int(m.custom_mode)), src)
+            self._ack(tr, v, addr, src, mavlink2.MAV_CMD_DO_SET_MODE, result)
+
+    def _on_setpoint(self, tr: Transport, src: Source, addr: Address | None, m: Any) -> None:
+        for v in self._targets(tr, m.target_system, m.target_component, broadcast=False):
+            if not v.handle_setpoint(m, src):
+                self.counters["setpoints_rejected"] += 1
+
+    def _on_tunnel(self, tr: Transport, src: Source, addr: Address | None, m: Any) -> None:
+        if m.payload_type != px4.TUNNEL_POWER_SPLIT:
+            return
+        for v in self._targets(tr, m.target_system, m.target_component, broadcast=False):
+            n = min(int(m.payload_length), len(m.payload))
+            if not v.handle_power_split(bytes(m.payload[:n]), src):
+                self.counters["splits_rejected"] += 1
+
+    def _on_param_list(self, tr: Transport, src: Source, addr: Address | None, m: Any) -> None:
+        for v in self._targets(tr, m.target_system, m.target_component, broadcast=True):
+            for i in range(len(px4.PARAMS)):
+                self._reply(tr, v, addr, v.param_value(i))
+
+    def _on_param_read(self, tr: Transport, src: Source, addr: Address | None, m: Any) -> None:
+        for v in self._targets(tr, m.target_system, m.target_component, broadcast=True):
+            i = v.param_index(m)
+            if i is not None:
+                self._reply(tr, v, addr, v.param_value(i))
+
+    def _on_param_set(self, tr: Transport, src: Source, addr: Address | None, m: Any) -> None:
+        for v in self._targets(tr, m.target_system, m.target_component, broadcast=False):
+            reply = v.param_set(m)
+            if reply is not None:
+                self._reply(tr, v, addr, reply)
+
+    def _on_mission_list(self, tr: Transport, src: Source, addr: Address | None, m: Any) -> None:
+        for v in self._targets(tr, m.target_system, m.target_component, broadcast=False):
+            self._reply(tr, v, addr, mavlink2.MAVLink_mission_count_message(src.sysid, src.compid, 0,
+                                                                             m.mission_type))
+
+    def _on_mission_count(self, tr: Transport, src: Source, addr: Address | None, m: Any) -> None:
+        """Uploads are refused (no mission support) except an empty one, which clears."""
+        for v in self._targets(tr, m.target_system, m.target_component, broadcast=False):
+            res = mavlink2.MAV_MISSION_ACCEPTED if m.count == 0 else mavlink2.MAV_MISSION_UNSUPPORTED
+            self._reply(tr, v, addr, mavlink2.MAVLink_mission_ack_message(src.sysid, src.compid, res,
+                                                                           m.mission_type))
+
+    def _on_mission_clear(self, tr: Transport, src: Source, addr: Address | None, m: Any) -> None:
+        for v in self._targets(tr, m.target_system, m.target_component, broadcast=False):
+            self._reply(tr, v, addr, mavlink2.MAVLink_mission_ack_message(
+                src.sysid, src.compid, mavlink2.MAV_MISSION_ACCEPTED, m.mission_type))
+
+    def _on_mission_request(self, tr: Transport, src: Source, addr: Address | None, m: Any) -> None:
+        for v in self._targets(tr, m.target_system, m.target_component, broadcast=False):
+            self._reply(tr, v, addr, mavlink2.MAVLink_mission_ack_message(
+                src.sysid, src.compid, mavlink2.MAV_MISSION_INVALID_SEQUENCE, m.mission_type))
+
+    def _on_ftp(self, tr: Transport, src: Source, addr: Address | None, m: Any) -> None:
+        """MAVFTP is not offered: NAK every request with FileNotFound, so MAVProxy falls back to PARAM_*."""
+        for v in self._targets(tr, m.target_system, m.target_component, broadcast=False):
+            req = bytes(m.payload)
+            seq = int.from_bytes(req[0:2], "little")
+            payload = bytearray(251)
+            payload[0:2] = ((seq + 1) & 0xFFFF).to_bytes(2, "little")
+            payload[2] = req[2]  # session
+            payload[3] = MAVFTP_NAK
+            payload[4] = 1  # size
+            payload[5] = req[3]  # the opcode refused
+            payload[12] = MAVFTP_ERR_FILE_NOT_FOUND
+            self._reply(tr, v, addr, mavlink2.MAVLink_file_transfer_protocol_message(
+                0, src.sysid, src.compid, list(payload)))
+
+    def _on_ping(self, tr: Transport, src: Source, addr: Address | None, m: Any) -> None:
+        if m.target_system != 0 or m.target_component != 0:
+            return  # a reply to someone's ping, not a request
+        for v in self.vehicles:
+            self._reply(tr, v, addr, mavlink2.MAVLink_ping_message(m.time_usec, m.seq, src.sysid, src.compid))
+
+    def _on_timesync(self, tr: Transport, src: Source, addr: Address | None, m: Any) -> None:
+        if m.tc1 != 0:
+            return
+        now_ns = time.time_ns()
+        for v in self.vehicles:
+            self._reply(tr, v, addr, mavlink2.MAVLink_timesync_message(now_ns, m.ts1))
+

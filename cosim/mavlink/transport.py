@@ -1,0 +1,331 @@
+"""Links between the vehicles and their clients: a UDP socket per endpoint, an in-process queue pair.
+
+Every inbound datagram is parsed on its own: the parser's buffer is cleared before and after it, so a
+truncated datagram can never swallow the start of the next one (a pymavlink pitfall: its parse buffer
+otherwise carries over). Bad frames are dropped and counted by kind, never raised.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import socket
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, fields
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+from cosim.errors import CosimError
+from cosim.mavlink.signing import Signing, signing_timestamp_now
+
+Address = tuple[str, int]
+
+MAX_DATAGRAMS_PER_POLL = 512
+MAX_FRAMES_PER_DATAGRAM = 64
+CLIENT_TIMEOUT_S = 10.0
+MAX_CLIENTS = 16
+
+
+@dataclass
+class LinkStats:
+    """Counters of one link. The drop counters never change a vehicle's state: the frame is discarded."""
+
+    rx_datagrams: int = 0
+    rx_frames: int = 0  # frames that parsed, passed signing and were dispatched
+    tx_frames: int = 0
+    malformed: int = 0  # bad prefix / length / incompat flags / undecodable payload
+    bad_crc: int = 0
+    truncated: int = 0  # the datagram ended inside a frame
+    unknown: int = 0  # a message id outside the common dialect
+    unsigned: int = 0  # signing on and the frame carries no signature
+    bad_signature: int = 0  # wrong key, replayed or stale timestamp
+    wrong_target: int = 0  # addressed to a system/component that is none of ours
+    own_echo: int = 0  # a frame from one of our own sysids (a router looping our traffic back)
+    overflow: int = 0  # frames or datagrams beyond the per-poll bounds, dropped
+    send_errors: int = 0
+
+    def as_dict(self) -> dict[str, int]:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+    @property
+    def dropped(self) -> int:
+        return (self.malformed + self.bad_crc + self.truncated + self.unknown + self.unsigned
+                + self.bad_signature + self.overflow)
+
+
+class Parser:
+    """A per-datagram MAVLink parser over pymavlink's common dialect (MAVLink 1 and 2 frames).
+
+    Signing state (per-stream timestamps for replay protection) persists across datagrams; only
+    the byte buffer is reset.
+    """
+
+    def __init__(self, signing: Signing | None = None):
+        self._mav = mavlink2.MAVLink(None, 0, 0)
+        self._mav.robust_parsing = True
+        self._signing = signing
+        if signing is not None:
+            signing.setup_parser(self._mav)
+
+    def _reset(self) -> None:
+        m = self._mav
+        m.buf = bytearray()
+        m.buf_index = 0
+        m.expected_length = mavlink2.HEADER_LEN_V1 + 2
+        m.have_prefix_error = False
+
+    def parse(self, data: bytes, stats: LinkStats) -> list[mavlink2.MAVLink_message]:
+        """The good messages in one datagram; everything else is counted in ``stats`` and dropped."""
+        m = self._mav
+        if self._signing is not None:  # keep "now" current so stale new streams are refused
+            m.signing.timestamp = max(m.signing.timestamp, signing_timestamp_now())
+        out: list[mavlink2.MAVLink_message] = []
+        n = len(data)
+        if n >= 8 and data[0] in (mavlink2.PROTOCOL_MARKER_V2, mavlink2.PROTOCOL_MARKER_V1):
+            # fast path: a datagram that is exactly one frame (what the policy link and most clients send)
+            v2 = data[0] == mavlink2.PROTOCOL_MARKER_V2
+            flen = (12 + data[1] + (mavlink2.MAVLINK_SIGNATURE_BLOCK_LEN if data[2] & 1 else 0)) if v2 else 8 + data[1]
+            if flen == n:
+                try:
+                    if v2 and data[2] & ~mavlink2.MAVLINK_IFLAG_SIGNED:
+                        stats.malformed += 1
+                        return out
+                    msg = m.decode(bytearray(data))
+                except mavlink2.MAVError as exc:
+                    msg = mavlink2.MAVLink_bad_data(bytearray(data), exc.message)
+                except Exception:  # noqa: BLE001 - hostile input; drop the datagram
+                    stats.malformed += 1
+                    return out
+                self._classify(msg, stats, out)
+                return out
+        self._reset()
+        try:
+            msg = m.parse_char(data)
+            n = 0
+            while msg is not None:
+                n += 1
+                if n > MAX_FRAMES_PER_DATAGRAM:
+                    stats.overflow += 1
+                    break
+                self._classify(msg, stats, out)
+                msg = m.parse_char(b"")
+            else:
+                if m.buf_len() > 0:
+                    stats.truncated += 1
+        except Exception:  # noqa: BLE001 - pymavlink may raise anything on hostile input; drop the datagram
+            stats.malformed += 1
+        finally:
+            self._reset()
+        return out
+
+    @staticmethod
+    def _classify(msg: mavlink2.MAVLink_message, stats: LinkStats, out: list[mavlink2.MAVLink_message]) -> None:
+        if isinstance(msg, mavlink2.MAVLink_bad_data):
+            reason = str(getattr(msg, "reason", ""))
+            data = bytes(getattr(msg, "data", b""))
+            if reason.startswith("invalid MAVLink CRC"):
+                stats.bad_crc += 1
+            elif reason.startswith("Invalid signature"):
+                signed = len(data) > 2 and data[0] == mavlink2.PROTOCOL_MARKER_V2 and data[2] & 1
+                if signed:
+                    stats.bad_signature += 1
+                else:
+                    stats.unsigned += 1
+            else:
+                stats.malformed += 1
+        elif isinstance(msg, mavlink2.MAVLink_unknown):
+            stats.unknown += 1
+        else:
+            out.append(msg)
+
+
+@dataclass(frozen=True)
+class Endpoint:
+    """A UDP endpoint: ``udpout`` sends to a remote port until a client answers (PX4's way to reach a
+    GCS on 14550 / an API on 14540), ``udpin`` waits on a local port for clients."""
+
+    name: str
+    mode: str  # "udpout" | "udpin"
+    host: str  # udpout: the remote host; udpin: the local bind host
+    port: int
+    bind_host: str = "127.0.0.1"
+    bind_port: int = 0
+
+    @classmethod
+    def parse(cls, spec: str, *, name: str | None = None, field: str = "mavlink.endpoints") -> Endpoint:
+        """``[NAME=]udpout:HOST:PORT[@BINDHOST:BINDPORT]`` or ``[NAME=]udpin:HOST:PORT``."""
+        s = spec.strip()
+        label = name
+        if "=" in s:
+            label, s = s.split("=", 1)
+            label = label.strip()
+        bad = CosimError(f"bad MAVLink endpoint {spec!r}: expected [NAME=]udpout:HOST:PORT[@BINDHOST:BINDPORT] "
+                         "or [NAME=]udpin:HOST:PORT", field=field)
+        bind = None
+        if "@" in s:
+            s, bind = s.split("@", 1)
+        parts = s.split(":")
+        if len(parts) != 3 or parts[0] not in ("udpout", "udpin"):
+            raise bad
+        mode = parts[0]
+        host, port = _host_port(parts[1], parts[2], bad, allow_zero=(mode == "udpin"))
+        bind_host, bind_port = "127.0.0.1", 0
+        if bind is not None:
+            if mode != "udpout":
+                raise bad
+            bp = bind.split(":")
+            if len(bp) != 2:
+                raise bad
+            bind_host, bind_port = _host_port(bp[0], bp[1], bad, allow_zero=True)
+        if mode == "udpin":
+            bind_host, bind_port = host, port
+        if label is None:
+            label = mode if mode == "udpin" else f"udp{port}"
+        if not label or not label.replace("_", "").replace("-", "").isalnum():
+            raise CosimError(f"bad MAVLink endpoint name {label!r} in {spec!r}", field=field)
+        return cls(label, mode, host, port, bind_host, bind_port)
+
+    def __str__(self) -> str:
+        if self.mode == "udpin":
+            return f"{self.name}=udpin:{self.host}:{self.port}"
+        return f"{self.name}=udpout:{self.host}:{self.port}@{self.bind_host}:{self.bind_port}"
+
+    @property
+    def loopback_only(self) -> bool:
+        return ipaddress.ip_address(self.bind_host).is_loopback and ipaddress.ip_address(self.host).is_loopback
+
+
+def _host_port(host: str, port: str, bad: CosimError, *, allow_zero: bool) -> tuple[str, int]:
+    host = host.strip()
+    if host == "localhost":
+        host = "127.0.0.1"
+    try:
+        addr = ipaddress.ip_address(host)
+        p = int(port)
+    except ValueError:
+        raise bad from None
+    if addr.version != 4 or not (0 if allow_zero else 1) <= p <= 65535:
+        raise bad
+    return str(addr), p
+
+
+# PX4's defaults: ground stations listen on 14550, offboard APIs (MAVSDK, MAVROS) on 14540
+DEFAULT_ENDPOINTS = ("gcs=udpout:127.0.0.1:14550", "api=udpout:127.0.0.1:14540")
+
+
+class InProcTransport:
+    """A pair of in-process queues: one "datagram" per frame, never lost, never reordered."""
+
+    kind = "inproc"
+
+    def __init__(self, name: str = "policy"):
+        self.name = name
+        self.to_fleet: deque[bytes] = deque()
+        self.to_client: deque[bytes] = deque()
+        self.stats = LinkStats()
+        self.parser = Parser(None)
+
+    def recv(self) -> list[tuple[bytes, Address | None]]:
+        out: list[tuple[bytes, Address | None]] = []
+        q = self.to_fleet
+        while q and len(out) < MAX_DATAGRAMS_PER_POLL * 8:
+            out.append((q.popleft(), None))
+        return out
+
+    def send(self, data: bytes, addr: Address | None = None) -> None:
+        self.to_client.append(data)
+        self.stats.tx_frames += 1
+
+    def destinations(self, now: float) -> list[Address | None]:
+        return [None]  # its default rates are all zero: telemetry only when SET_MESSAGE_INTERVAL asks
+
+    def note_client(self, addr: Address | None, now: float) -> None:
+        pass
+
+    def fileno(self) -> int | None:
+        return None
+
+    def close(self) -> None:
+        pass
+
+
+class UdpTransport:
+    """One non-blocking UDP socket shared by all vehicles of the fleet (one MAVLink system each).
+
+    Replies go to the address that sent the request; telemetry goes to every client heard from in the
+    last ``CLIENT_TIMEOUT_S`` seconds, or, for ``udpout`` while no client is known, to the remote port.
+    """
+
+    kind = "udp"
+
+    def __init__(self, endpoint: Endpoint, *, signing: Signing | None = None, allow_remote: bool = False,
+                 clock: Callable[[], float]):
+        if not endpoint.loopback_only and not allow_remote:
+            raise CosimError(f"endpoint {endpoint} is not on loopback; allow remote MAVLink access explicitly",
+                             field="mavlink.endpoints")
+        self.endpoint = endpoint
+        self.name = endpoint.name
+        self.stats = LinkStats()
+        self.parser = Parser(signing)
+        self.signing = signing
+        self._clock = clock
+        self.clients: dict[Address, float] = {}
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self.sock.setblocking(False)
+            self.sock.bind((endpoint.bind_host, endpoint.bind_port))
+        except OSError as exc:
+            self.sock.close()
+            raise CosimError(f"cannot bind {endpoint.bind_host}:{endpoint.bind_port} for endpoint {endpoint}: "
+                             f"{exc.strerror or exc}", field="mavlink.endpoints") from None
+        self.remote: Address | None = (endpoint.host, endpoint.port) if endpoint.mode == "udpout" else None
+
+    @property
+    def local_address(self) -> Address:
+        return self.sock.getsockname()
+
+    def recv(self) -> list[tuple[bytes, Address | None]]:
+        out: list[tuple[bytes, Address | None]] = []
+        for _ in range(MAX_DATAGRAMS_PER_POLL):
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except BlockingIOError:
+                return out
+            except OSError:  # ICMP port unreachable from an earlier send surfaces here; keep reading
+                continue
+            out.append((data, addr))
+        return out  # more may be waiting: they are read on the next poll
+
+    def note_client(self, addr: Address | None, now: float) -> None:
+        if addr is None:
+            return
+        self.clients[addr] = now
+        if len(self.clients) > MAX_CLIENTS:
+            oldest = min(self.clients, key=self.clients.__getitem__)
+            del self.clients[oldest]
+
+    def destinations(self, now: float) -> list[Address | None]:
+        stale = [a for a, t in self.clients.items() if now - t > CLIENT_TIMEOUT_S]
+        for a in stale:
+            del self.clients[a]
+        if self.clients:
+            return list(self.clients)
+        return [self.remote] if self.remote is not None else []
+
+    def send(self, data: bytes, addr: Address | None = None) -> None:
+        if addr is None:
+            return
+        try:
+            self.sock.sendto(data, addr)
+            self.stats.tx_frames += 1
+        except OSError:  # nobody listening (ECONNREFUSED), buffer full: UDP drops, so do we
+            self.stats.send_errors += 1
+
+    def fileno(self) -> int | None:
+        return self.sock.fileno()
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+Transport = InProcTransport | UdpTransport
