@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import base64
+import itertools
 import os
 import time
 from collections.abc import Callable, Iterable, Iterator
@@ -140,6 +141,35 @@ def tick_from_parts(parts: dict[str, bytes], gd_xyz: np.ndarray) -> TickRecord:
     )
 
 
+class TickAssembler:
+    """Turns a log-time-ordered message stream into TickRecords: feed every message to :meth:`push`,
+    which returns a tick once its last part arrived (the GD cloud in force is carried over)."""
+
+    TOPICS = (*_TICK_PARTS, rt.GD_POINTS)
+
+    def __init__(self) -> None:
+        self.gd_xyz = np.zeros((0, 3))
+        self._ns = -1
+        self._parts: dict[str, bytes] = {}
+        self.skipped = 0  # ticks with missing parts (a recovered file's torn tail)
+
+    def push(self, msg: LogMessage) -> TickRecord | None:
+        if msg.topic == rt.GD_POINTS:
+            self.gd_xyz = fx.decode_point_cloud(msg.data)[0]
+            return None
+        if msg.topic not in _TICK_PARTS:
+            return None
+        if msg.log_time_ns != self._ns:
+            self.skipped += bool(self._parts)
+            self._parts = {}
+            self._ns = msg.log_time_ns
+        self._parts[msg.topic] = msg.data
+        if len(self._parts) < len(_TICK_PARTS):
+            return None
+        parts, self._parts = self._parts, {}
+        return tick_from_parts(parts, self.gd_xyz)
+
+
 class LogReader:
     """An open, finished cosim MCAP log (indexed reads). Raises DataError for a truncated file."""
 
@@ -215,9 +245,8 @@ class LogReader:
     def messages(self, topics: Iterable[str] | None = None, start_s: float | None = None,
                  end_s: float | None = None, *, reverse: bool = False) -> Iterator[LogMessage]:
         """Messages in log-time order with ``start_s <= t <= end_s`` (either bound optional)."""
-        end = _ns_bound(end_s)
         it = self._reader.iter_messages(topics=list(topics) if topics is not None else None,
-                                        start_time=_ns_bound(start_s), end_time=None if end is None else end + 1,
+                                        starting_at=_ns_bound(start_s), ending_at=_ns_bound(end_s),
                                         log_time_order=True, reverse=reverse)
         for _schema, ch, msg in it:
             yield LogMessage(ch.topic, msg.log_time, msg.sequence, self._schema_of[ch.id], ch.message_encoding,
@@ -228,26 +257,16 @@ class LogReader:
         return next(self.messages([topic], None, at_s, reverse=True), None)
 
     def ticks(self, start_s: float | None = None, end_s: float | None = None) -> Iterator[TickRecord]:
-        """TickRecords with ``start_s <= t_s <= end_s``, in order; an incomplete last tick is skipped."""
-        gd = np.zeros((0, 3))
+        """TickRecords with ``start_s <= t_s <= end_s``, in order; an incomplete (torn) tick is skipped."""
+        asm = TickAssembler()
         if start_s is not None:
             prev = self.latest(rt.GD_POINTS, start_s)
             if prev is not None:
-                gd = fx.decode_point_cloud(prev.data)[0]
-        cur = -1
-        parts: dict[str, bytes] = {}
-        for msg in self.messages((*_TICK_PARTS, rt.GD_POINTS), start_s, end_s):
-            if msg.log_time_ns != cur:
-                if len(parts) == len(_TICK_PARTS):
-                    yield tick_from_parts(parts, gd)
-                parts = {}
-                cur = msg.log_time_ns
-            if msg.topic == rt.GD_POINTS:
-                gd = fx.decode_point_cloud(msg.data)[0]
-            else:
-                parts[msg.topic] = msg.data
-        if len(parts) == len(_TICK_PARTS):
-            yield tick_from_parts(parts, gd)
+                asm.push(prev)
+        for msg in self.messages(TickAssembler.TOPICS, start_s, end_s):
+            tick = asm.push(msg)
+            if tick is not None:
+                yield tick
 
     def mavlink(self, start_s: float | None = None, end_s: float | None = None,
                 directions: Iterable[str] = ("to_uav", "from_uav")) -> Iterator[MavlinkFrame]:
@@ -337,9 +356,18 @@ class Replayer:
         st.wall_s = self._clock() - self._wall0
 
     def messages(self) -> Iterator[LogMessage]:
+        """Messages in the window; with a start time, the latched topics' (static scene, GDs) last
+        messages before it come first, so a sink starts from the full state."""
         with LogReader(self.path) as r:
-            for msg in r.messages(self.topics, self.start_s, self.end_s):
-                self._pace(msg.t_s)
+            first: list[LogMessage] = []
+            if self.start_s is not None:
+                for topic in rt.PERIODIC_TOPICS:
+                    if self.topics is None or topic in self.topics:
+                        prev = r.latest(topic, self.start_s)
+                        if prev is not None and prev.log_time_ns < round(self.start_s * 1e9):
+                            first.append(prev)
+            for msg in itertools.chain(first, r.messages(self.topics, self.start_s, self.end_s)):
+                self._pace(max(msg.t_s, self.start_s or 0.0))
                 self.stats.messages += 1
                 self.stats.per_topic[msg.topic] = self.stats.per_topic.get(msg.topic, 0) + 1
                 yield msg
@@ -452,7 +480,9 @@ def recover(path: str | os.PathLike[str], out: str | os.PathLike[str], *, compre
             except Exception as exc:  # noqa: BLE001 (a torn tail raises whatever the cut produces)
                 rep.error = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
                 rep.complete = False
-            if not started:
-                raise DataError(f"no readable MCAP header ({rep.error})", file=src)
-            w.finish()
+            if started:
+                w.finish()
+    if not started:
+        dst.unlink(missing_ok=True)
+        raise DataError(f"no readable MCAP header ({rep.error}): nothing to recover", file=src)
     return rep
