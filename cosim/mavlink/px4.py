@@ -154,8 +154,9 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("MPC_TKO_SPEED", 1.5, 0.1, 10.0),  # takeoff climb rate, m/s
     ParamSpec("MPC_LAND_SPEED", 0.7, 0.1, 5.0),  # land descent rate, m/s
     ParamSpec("MPC_XY_CRUISE", 5.0, 0.5, 30.0),  # RTL / reposition horizontal speed, m/s
-    ParamSpec("MPC_Z_VEL_MAX_UP", 3.0, 0.5, 10.0),  # RTL / reposition climb limit, m/s
-    ParamSpec("MPC_Z_VEL_MAX_DN", 1.5, 0.5, 10.0),  # reposition descent limit, m/s
+    ParamSpec("MPC_XY_VEL_MAX", 12.0, 0.5, 50.0),  # outside clients' offboard velocity limit, m/s
+    ParamSpec("MPC_Z_VEL_MAX_UP", 3.0, 0.5, 10.0),  # RTL / reposition / outside offboard climb limit, m/s
+    ParamSpec("MPC_Z_VEL_MAX_DN", 1.5, 0.5, 10.0),  # reposition / outside offboard descent limit, m/s
     ParamSpec("RTL_RETURN_ALT", 30.0, 0.0, 500.0),  # RTL climbs to this height above home first
     ParamSpec("COM_OF_LOSS_T", 1.0, 0.1, 60.0),  # offboard setpoint loss timeout, s, then HOLD
     ParamSpec("MAV_SYS_ID", 1, 1, 254, is_int=True, read_only=True),

@@ -345,9 +345,14 @@ class Vehicle:
             sp = self.setpoints.get(self.owner) if self.owner is not None else None
             if sp is None:
                 return out
-            if sp.pos_enu is None:
-                return sp.vel_enu.copy()
-            return sp.vel_enu + self._towards(sp.pos_enu)
+            v = sp.vel_enu.copy() if sp.pos_enu is None else sp.vel_enu + self._towards(sp.pos_enu)
+            if self.owner != self.policy:  # PX4 limits an outside client; the env limits the policy
+                vxy = math.hypot(v[0], v[1])
+                cap = self.param("MPC_XY_VEL_MAX")
+                if vxy > cap:
+                    v[:2] *= cap / vxy
+                v[2] = _clip(v[2], -self.param("MPC_Z_VEL_MAX_DN"), self.param("MPC_Z_VEL_MAX_UP"))
+            return v
         if self.mode is Mode.HOLD:
             return self._towards(self.hold_target) if self.hold_target is not None else out
         if self.mode is Mode.TAKEOFF:
@@ -434,8 +439,11 @@ class Vehicle:
         return True
 
     def handle_power_split(self, payload: bytes, src: Source) -> bool:
-        """TUNNEL(payload_type TUNNEL_POWER_SPLIT): ``<IBB`` time_boot_ms, first index, total m, then f32s."""
-        if len(payload) < 6:
+        """TUNNEL(payload_type TUNNEL_POWER_SPLIT): ``<IBB`` time_boot_ms, first index, total m, then f32s.
+
+        Accepted from the policy link only: the MEC split is the policy's decision, not a flight command.
+        """
+        if src != self.policy or len(payload) < 6:
             return False
         t_ms, first, total = struct.unpack_from("<IBB", payload)
         k = (len(payload) - 6) // 4

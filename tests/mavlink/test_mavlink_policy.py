@@ -1,0 +1,218 @@
+"""The policy commands the vehicles through MAVLink over the in-process link; outside clients can take over."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+from mavlink_helpers import FRAME, HOME3, Client, Clock, make_fleet
+from pymavlink.dialects.v20 import common as mavlink2
+
+from cosim.mavlink import Control, Fleet, power_split_payloads
+from cosim.mavlink.px4 import MAIN_AUTO, MAIN_OFFBOARD, SUB_AUTO_LOITER, TUNNEL_POWER_SPLIT
+
+ACC = mavlink2.MAV_RESULT_ACCEPTED
+
+
+def f32(a: np.ndarray) -> np.ndarray:
+    return np.asarray(a, dtype=np.float32).astype(float)
+
+
+def start(n_power: int = 0, clock: Clock | None = None, n: int = 3) -> tuple[Fleet, object]:
+    f = make_fleet(n, clock=clock or Clock(), n_power=n_power)
+    link = f.policy_link()
+    f.publish_state(0.0, f.state.home, np.zeros((n, 3)), np.ones(n))
+    assert link.engage().all()
+    return f, link
+
+
+def test_engage_needs_a_state_first() -> None:
+    with Fleet(FRAME, HOME3) as f:
+        link = f.policy_link()
+        assert not link.engage().any()
+        f.publish_state(0.0, HOME3, np.zeros((3, 3)), np.ones(3))
+        ok = link.engage([0, 2])
+        assert ok.tolist() == [True, False, True]
+        c = f.commands()
+        assert c.controller == (Control.POLICY, Control.DISARMED, Control.POLICY)
+        assert c.owner[0] == "policy:190/191" and c.policy.tolist() == [True, False, True]
+        with pytest.raises(RuntimeError):
+            f.policy_link()
+
+
+def test_actions_arrive_as_float32_velocity_and_power_split() -> None:
+    f, link = start(n_power=5)
+    with f:
+        rng = np.random.default_rng(1)
+        for k in range(1, 20):
+            vel = rng.normal(size=(3, 3)) * 4
+            split = rng.dirichlet(np.ones(5), size=3)
+            f.publish_state(k * 0.5, HOME3 + k, np.zeros((3, 3)), np.ones(3))
+            link.send_actions(vel, split)
+            f.poll()
+            c = f.commands()
+            assert np.array_equal(c.vel_enu, f32(vel))
+            assert np.array_equal(c.power_split, f32(split))
+            assert all(x is Control.POLICY for x in c.controller)
+        with pytest.raises(ValueError):
+            link.send_actions(np.full((3, 3), np.nan))
+        with pytest.raises(ValueError):
+            link.send_actions(np.zeros((3, 3)), np.zeros((3, 4)))
+
+
+def test_wide_power_split_is_chunked() -> None:
+    assert len(power_split_payloads(5, np.zeros(70))) == 3
+    assert all(len(p) <= 128 for p in power_split_payloads(5, np.zeros(70)))
+    f, link = start(n_power=70)
+    with f:
+        split = np.random.default_rng(2).random((3, 70))
+        link.send_actions(np.zeros((3, 3)), split)
+        f.poll()
+        assert np.array_equal(f.commands().power_split, f32(split))
+
+
+def test_policy_setpoints_time_out_on_sim_time_only() -> None:
+    clock = Clock()
+    f, link = start(clock=clock)
+    with f:
+        link.send_actions(np.ones((3, 3)))
+        f.poll()
+        clock.advance(30.0)  # wall time passes, the sim is paused: the policy keeps control
+        f.poll()
+        assert all(x is Control.POLICY for x in f.commands().controller)
+        f.publish_state(0.9, HOME3, np.zeros((3, 3)), np.ones(3))
+        f.poll()
+        assert all(x is Control.POLICY for x in f.commands().controller)
+        f.publish_state(1.2, HOME3, np.zeros((3, 3)), np.ones(3))  # 1.2 s of sim time without a setpoint
+        f.poll()
+        c = f.commands()
+        assert all(x is Control.HOLD for x in c.controller) and np.all(c.vel_enu == 0.0)
+
+
+def test_outside_takeover_and_hand_back() -> None:
+    clock = Clock()
+    f, link = start(clock=clock)
+    gcs = Client(f)
+    try:
+        act = np.tile([1.0, 2.0, 0.5], (3, 1))
+
+        def tick(t: float) -> None:
+            f.publish_state(t, HOME3, np.zeros((3, 3)), np.ones(3))
+            link.send_actions(act)
+            f.poll()
+
+        tick(0.1)
+        # a ground station switches UAV 2 to HOLD: the policy keeps flying 1 and 3
+        assert gcs.set_mode(2, MAIN_AUTO, SUB_AUTO_LOITER) == ACC
+        tick(0.2)
+        c = f.commands()
+        assert c.controller == (Control.POLICY, Control.HOLD, Control.POLICY)
+        assert np.array_equal(c.vel_enu[1], [0, 0, 0]) and np.array_equal(c.vel_enu[0], act[0])
+        # ... then flies it with its own setpoints
+        gcs.exchange(gcs.setpoint_vel_ned(2, 0.0, 3.0, 0.0))
+        assert gcs.set_mode(2, MAIN_OFFBOARD) == ACC
+        tick(0.3)
+        gcs.exchange(gcs.setpoint_vel_ned(2, 0.0, 3.0, 0.0))
+        c = f.commands()
+        assert c.controller[1] is Control.OFFBOARD and c.owner[1] == "gcs:255/190"
+        assert np.array_equal(c.vel_enu[1], [3.0, 0.0, 0.0])  # the policy's stream is ignored
+        assert f.stats["fleet"]["setpoints_ignored"] > 0
+        # the policy cannot take it back with setpoints alone
+        tick(0.4)
+        gcs.exchange(gcs.setpoint_vel_ned(2, 0.0, 3.0, 0.0))
+        assert f.commands().controller[1] is Control.OFFBOARD
+        # the GCS hands it back: HOLD, stop streaming, OFFBOARD -> the fresh setpoint source is the policy's
+        assert gcs.set_mode(2, MAIN_AUTO, SUB_AUTO_LOITER) == ACC
+        clock.advance(1.0)  # its own setpoints are now stale
+        tick(0.5)
+        assert gcs.set_mode(2, MAIN_OFFBOARD) == ACC
+        c = f.commands()
+        assert c.controller[1] is Control.POLICY and c.owner[1] == "policy:190/191"
+        # an outside client cannot set the power split
+        before = f.stats["fleet"]["splits_rejected"]
+        payload = power_split_payloads(0, np.zeros(0))
+        gcs.exchange(mavlink2.MAVLink_tunnel_message(2, 1, TUNNEL_POWER_SPLIT, 6, list(b"\0" * 128)))
+        assert payload == [] and f.stats["fleet"]["splits_rejected"] == before + 1
+    finally:
+        gcs.close()
+        f.close()
+
+
+def test_policy_commands_and_retake() -> None:
+    f, link = start()
+    with f:
+        f.publish_state(0.0, HOME3 + [0, 0, 10], np.zeros((3, 3)), np.ones(3))
+        assert link.command(1, mavlink2.MAV_CMD_NAV_LAND) == ACC
+        assert f.commands().controller[1] is Control.LAND
+        f.publish_state(0.1, HOME3, np.zeros((3, 3)), np.ones(3))  # touched down: auto-disarm
+        f.poll()
+        assert f.commands().controller[1] is Control.DISARMED
+        link.send_actions(np.zeros((3, 3)))
+        assert link.engage([1]).tolist() == [False, True, False]
+        assert f.commands().controller[1] is Control.POLICY
+        assert link.command(0, 31999) == mavlink2.MAV_RESULT_UNSUPPORTED
+        link.command(0, mavlink2.MAV_CMD_REQUEST_MESSAGE, 148)
+        assert [m.get_type() for m in link.receive()] == ["AUTOPILOT_VERSION"]
+
+
+def _run(n_ticks: int) -> tuple[list[bytes], list[np.ndarray]]:
+    f, link = start(n_power=4, n=4)
+    with f:
+        rng = np.random.default_rng(7)
+        pos = f.state.home.copy()
+        vel = np.zeros((4, 3))
+        cmds = []
+        for k in range(1, n_ticks):
+            f.publish_state(k * 0.25, pos, vel, np.ones(4))
+            link.send_actions(rng.normal(size=(4, 3)), rng.random((4, 4)))
+            f.poll()
+            c = f.commands()
+            vel = c.vel_enu
+            pos = pos + vel * 0.25
+            cmds.append(np.concatenate([c.vel_enu.ravel(), c.power_split.ravel()]))
+        return [fr.data for fr in f.drain_frames()], cmds
+
+
+def test_in_process_runs_are_deterministic_byte_for_byte() -> None:
+    frames1, cmds1 = _run(40)
+    time.sleep(0.01)
+    frames2, cmds2 = _run(40)
+    assert frames1 == frames2 and len(frames1) > 40 * 8
+    assert all(np.array_equal(a, b) for a, b in zip(cmds1, cmds2, strict=True))
+
+
+def test_frames_are_recorded_with_direction_and_sysid() -> None:
+    f, link = start(n_power=2)
+    with f:
+        f.drain_frames()
+        link.send_actions(np.zeros((3, 3)), np.zeros((3, 2)))
+        f.poll()
+        frames = f.drain_frames()
+        assert len(frames) == 6 and {fr.direction for fr in frames} == {"in"}
+        assert sorted({fr.sysid for fr in frames}) == [1, 2, 3] and frames[0].transport == "policy"
+        assert f.drain_frames() == []
+        link.command(0, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+        out = [fr for fr in f.drain_frames() if fr.direction == "out"]
+        assert len(out) == 1 and out[0].sysid == 1
+    with Fleet(FRAME, HOME3, record_frames=False) as f2:
+        f2.policy_link().send_actions(np.zeros((3, 3)))
+        f2.poll()
+        assert f2.drain_frames() == []
+
+
+def test_in_process_tick_is_fast() -> None:
+    """A loose guard (the measured figure is ~0.3 ms for 4 UAVs on one core; see docs/MAVLINK.md)."""
+    f, link = start(n_power=4, n=4)
+    with f:
+        act, split = np.ones((4, 3)), np.full((4, 4), 0.25)
+        pos = f.state.home.copy()
+        t0 = time.perf_counter()
+        for k in range(1, 301):
+            f.publish_state(k * 0.1, pos, np.zeros((4, 3)), np.ones(4))
+            link.send_actions(act, split)
+            f.poll()
+            f.commands()
+            f.drain_frames()
+        per_tick = (time.perf_counter() - t0) / 300
+        assert per_tick < 0.004, per_tick
