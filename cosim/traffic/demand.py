@@ -168,9 +168,11 @@ class HoldDemand:
         self._serial = 0
         self.target = int(self.rng.integers(self.pd_min, self.pd_max + 1))
         self._next_retarget = float(self.rng.exponential(self.p.retarget_s))
-        self._add(self.target)
+        self._add(self.target, 0)
 
-    def _add(self, n: int) -> None:
+    def _add(self, n: int, staying: int) -> int:
+        """Add ``n`` persons; each new one leaves after its first walk with ``p_leave`` while the
+        ``staying`` others (returned updated) still number at least ``pd_min``."""
         api = self.api
         for _ in range(n):
             if self.pool is not None:
@@ -182,17 +184,20 @@ class HoldDemand:
             first = self._walk(origin, dest)
             if first is None:
                 continue
-            second = self._walk(first[1])
+            leave = staying >= self.pd_min and self.rng.random() < self.p.p_leave
+            second = None if leave else self._walk(first[1])
             pid = f"pd{self._serial}"
             self._serial += 1
             api.person.add(pid, origin, opos, depart=-3)  # -3: depart now (inserted in the next step)
             api.person.appendWalkingStage(pid, first[0], first[2])
-            tail = first[1]
-            if second is not None:
+            if second is None:
+                self.leaving.add(pid)
+            else:
                 api.person.appendWalkingStage(pid, second[0], second[2])
-                tail = second[1]
-            self.tail[pid] = tail
+                self.tail[pid] = second[1]
+                staying += 1
             self.pending.add(pid)
+        return staying
 
     def gone(self, pids: list[str]) -> None:
         """Persons that left the simulation."""
@@ -212,7 +217,8 @@ class HoldDemand:
             self.target = int(self.rng.integers(self.pd_min, self.pd_max + 1))
             self._next_retarget = t_s + float(self.rng.exponential(self.p.retarget_s))
         api = self.api
-        staying = n_alive - len(self.leaving)
+        total = n_alive + len(self.pending)
+        staying = total - len(self.leaving)  # persons that will not arrive before we decide again
         n = self.n_slots
         for _ in range(self.per_tick_checks):
             s = self._rr
@@ -227,6 +233,7 @@ class HoldDemand:
                     self.leaving.add(pid)
                     staying -= 1
                 continue
+            # on its last queued walk: leave at its end, or queue the next walk
             if staying > self.target or (staying - 1 >= self.pd_min and self.rng.random() < self.p.p_leave):
                 self.leaving.add(pid)
                 staying -= 1
@@ -238,6 +245,6 @@ class HoldDemand:
                 continue
             api.person.appendWalkingStage(pid, nxt[0], nxt[2])
             self.tail[pid] = nxt[1]
-        room = self.target - n_alive - len(self.pending)
+        room = self.target - total
         if room > 0:
-            self._add(min(room, self.max_add))
+            self._add(min(room, self.max_add), staying)

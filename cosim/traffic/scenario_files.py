@@ -426,7 +426,7 @@ def finish_scenario(out: Path, p: ScenarioParams, *, name: str, description: str
     gds = open_cells(open_ground, grid, sub_rng(p.seed, 4), p.gd_count, "ground devices", toml_path)
     write_gds_csv(out / "gds.csv", gds)
     clear = ~dilate(building, int(math.ceil(5.0 / p.res_m)))
-    min_trip = min(p.uav_min_trip_m, 0.5 * math.hypot(bounds[2] - bounds[0], bounds[3] - bounds[1]))
+    min_trip = min(p.uav_min_trip_m, 0.5 * math.hypot(bounds[2] - bounds[0], bounds[3] - bounds[1]))  # small areas
     start, dest = uav_tasks(clear, grid, sub_rng(p.seed, 5), p.uavs, min_trip, p.uav_z_m, toml_path)
     for pts in (start, dest):  # heights above the local ground
         iy = np.clip(((pts[:, 1] - grid.y0) / grid.res).astype(int), 0, grid.ny - 1)
@@ -435,7 +435,8 @@ def finish_scenario(out: Path, p: ScenarioParams, *, name: str, description: str
     alt_max = max(120.0, float(np.ceil(max(start[:, 2].max(), dest[:, 2].max()) + 20)))
 
     routes = out / "pedestrians.rou.xml"
-    random_trips(net_path, routes, p.seed, p.trips)
+    diag = math.hypot(bounds[2] - bounds[0], bounds[3] - bounds[1])
+    random_trips(net_path, routes, p.seed, p.trips, min_distance_m=min(150.0, 0.4 * diag))
     allowed = ped.walk_edges(ped.inside(to_local, bounds))
     n_walks = p.trips if allowed.all() else restrict_pool(routes, ped, allowed)
     if n_walks == 0:
