@@ -1,0 +1,179 @@
+"""BS sector antennas: the TR 38.901 / TR 36.873 element pattern and a normalised planar array.
+
+Angles in degrees. In a sector's local frame theta is the zenith angle (90 = horizon) and phi the
+azimuth from boresight, counter-clockwise seen from above, wrapped to [-180, 180). Boresight
+azimuths come in compass degrees (clockwise from north, as OpenCellID and ``[base_stations]``);
+the world frame is x east, y north, z up.
+
+- Element: TR 38.901 Table 7.3-1 (= TR 36.873 Table 7.1-1), squared terms and the 30 dB floor.
+- Mechanical downtilt: the frame rotation of TR 38.901 eq. 7.1-7/7.1-8 (gamma = 0).
+- Array: M x N uniform planar array in the local y-z plane, TR 38.901 eq. 7.3-3 phases, with
+  unit-norm weights so the array gain at the steering direction is 10 log10(MN) (ns-3
+  ``UniformPlanarArray``). Optional electrical tilt steers the columns to ``etilt_deg``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+#: maximum directional gain of one element, dBi (TR 38.901 Table 7.3-1)
+ELEMENT_GAIN_DBI = 8.0
+#: 3 dB beamwidths (deg) and the side-lobe / front-back floor (dB)
+THETA_3DB_DEG = 65.0
+PHI_3DB_DEG = 65.0
+SLA_V_DB = 30.0
+A_MAX_DB = 30.0
+
+
+def wrap_deg(a: np.ndarray) -> np.ndarray:
+    """Wrap angles to [-180, 180)."""
+    return (np.asarray(a, float) + 180.0) % 360.0 - 180.0
+
+
+def element_attenuation_db(theta_deg: np.ndarray, phi_deg: np.ndarray) -> np.ndarray:
+    """A(theta, phi) <= 0 dB, TR 38.901 Table 7.3-1 (local frame)."""
+    theta = np.asarray(theta_deg, float)
+    phi = wrap_deg(phi_deg)
+    a_v = -np.minimum(12.0 * ((theta - 90.0) / THETA_3DB_DEG) ** 2, SLA_V_DB)
+    a_h = -np.minimum(12.0 * (phi / PHI_3DB_DEG) ** 2, A_MAX_DB)
+    return -np.minimum(-(a_v + a_h), A_MAX_DB)
+
+
+def element_gain_dbi(theta_deg: np.ndarray, phi_deg: np.ndarray) -> np.ndarray:
+    """Element gain G_E,max + A(theta, phi) in dBi (8 dBi at boresight, -22 dBi floor)."""
+    return ELEMENT_GAIN_DBI + element_attenuation_db(theta_deg, phi_deg)
+
+
+def global_to_local(theta_deg: np.ndarray, phi_deg: np.ndarray, bearing_deg: np.ndarray,
+                    downtilt_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """TR 38.901 eq. 7.1-7/7.1-8 with gamma = 0: global (theta, phi) to the local frame.
+
+    ``phi_deg`` and ``bearing_deg`` (alpha) are mathematical azimuths (counter-clockwise from x);
+    ``downtilt_deg`` (beta) > 0 points the boresight below the horizon.
+    """
+    th = np.radians(theta_deg)
+    dp = np.radians(np.asarray(phi_deg, float) - bearing_deg)
+    b = np.radians(downtilt_deg)
+    ct = np.clip(np.cos(b) * np.cos(th) + np.sin(b) * np.cos(dp) * np.sin(th), -1.0, 1.0)
+    re = np.cos(b) * np.sin(th) * np.cos(dp) - np.sin(b) * np.cos(th)
+    im = np.sin(dp) * np.sin(th)
+    return np.degrees(np.arccos(ct)), np.degrees(np.arctan2(im, re))
+
+
+def _dirichlet_sq(psi: np.ndarray, n: int) -> np.ndarray:
+    """|sum_{k<n} exp(j k psi)|^2 = (sin(n psi/2) / sin(psi/2))^2, n^2 at psi = 0 (mod 2 pi)."""
+    half = 0.5 * np.asarray(psi, float)
+    s = np.sin(half)
+    small = np.abs(s) < 1e-9
+    num = np.sin(n * half)
+    out = np.where(small, float(n * n), (num / np.where(small, 1.0, s)) ** 2)
+    return out
+
+
+def upa_array_factor(theta_deg: np.ndarray, phi_deg: np.ndarray, rows: int = 8, cols: int = 8,
+                     d_v: float = 0.5, d_h: float = 0.5, etilt_deg: float | None = None) -> np.ndarray:
+    """Normalised power array factor |w^H a|^2 of an M x N panel (local angles), in [0, M N].
+
+    Element (m, n) has phase 2 pi (n d_h sin(theta) sin(phi) + m d_v cos(theta)) (spacings in
+    wavelengths, TR 38.901 eq. 7.3-3); the weights are unit-norm, steered to (etilt, 0) when
+    ``etilt_deg`` is set and uniform (broadside, theta = 90) otherwise.
+    """
+    th = np.radians(theta_deg)
+    ph = np.radians(phi_deg)
+    cos_s = 0.0 if etilt_deg is None else np.cos(np.radians(etilt_deg))
+    psi_v = 2.0 * np.pi * d_v * (np.cos(th) - cos_s)
+    psi_h = 2.0 * np.pi * d_h * np.sin(th) * np.sin(ph)
+    return _dirichlet_sq(psi_v, rows) * _dirichlet_sq(psi_h, cols) / (rows * cols)
+
+
+def array_gain_db(theta_deg: np.ndarray, phi_deg: np.ndarray, rows: int = 8, cols: int = 8,
+                  d_v: float = 0.5, d_h: float = 0.5, etilt_deg: float | None = None,
+                  floor_db: float = -200.0) -> np.ndarray:
+    """10 log10 of :func:`upa_array_factor`, floored at ``floor_db`` in the nulls."""
+    af = upa_array_factor(theta_deg, phi_deg, rows, cols, d_v, d_h, etilt_deg)
+    return np.maximum(10.0 * np.log10(np.maximum(af, 1e-300)), floor_db)
+
+
+def compass_to_math_deg(azimuth_deg: np.ndarray) -> np.ndarray:
+    """Compass azimuth (clockwise from north) to mathematical azimuth (counter-clockwise from east)."""
+    return wrap_deg(90.0 - np.asarray(azimuth_deg, float))
+
+
+@dataclass(frozen=True)
+class PanelSpec:
+    """A sector panel: rows x cols elements, spacings in wavelengths, optional electrical tilt."""
+
+    rows: int = 8
+    cols: int = 8
+    d_v: float = 0.5
+    d_h: float = 0.5
+    etilt_deg: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.rows < 1 or self.cols < 1:
+            raise ValueError("panel rows and cols must be >= 1")
+        if not (self.d_v > 0 and self.d_h > 0):
+            raise ValueError("element spacings must be > 0")
+        if self.etilt_deg is not None and not 0.0 <= self.etilt_deg <= 180.0:
+            raise ValueError("etilt_deg must be a zenith angle in [0, 180]")
+
+    @property
+    def max_gain_dbi(self) -> float:
+        """Peak gain: 8 dBi element + 10 log10(rows cols)."""
+        return ELEMENT_GAIN_DBI + 10.0 * float(np.log10(self.rows * self.cols))
+
+
+class SectorAntennas:
+    """Static sector antennas; :meth:`gain_dbi` gives the gain towards points, (n_pt, n_ant).
+
+    ``azimuth_deg`` is the compass boresight per antenna, ``downtilt_deg`` the mechanical tilt
+    (scalar or per antenna). The 38.901 frame rotation is done once as a rotation matrix per antenna,
+    so a gain evaluation is a small matrix product plus the pattern.
+    """
+
+    def __init__(self, xyz_m: np.ndarray, azimuth_deg: np.ndarray, downtilt_deg: float | np.ndarray = 0.0,
+                 panel: PanelSpec | None = None):
+        self.xyz_m = np.asarray(xyz_m, float).reshape(-1, 3)
+        n = len(self.xyz_m)
+        az = np.broadcast_to(np.asarray(azimuth_deg, float), (n,))
+        tilt = np.broadcast_to(np.asarray(downtilt_deg, float), (n,))
+        if not np.all(np.isfinite(az)) or not np.all((tilt >= -90.0) & (tilt <= 90.0)):
+            raise ValueError("azimuths must be finite and downtilts in [-90, 90] deg")
+        self.azimuth_deg = az.copy()
+        self.downtilt_deg = tilt.copy()
+        self.panel = panel or PanelSpec()
+        a = np.radians(compass_to_math_deg(az))
+        b = np.radians(tilt)
+        # local axes in world coordinates: x' boresight, y' its left, z' up (tilted with the panel)
+        h = np.stack([np.cos(a), np.sin(a), np.zeros(n)], axis=-1)
+        ex = np.cos(b)[:, None] * h - np.sin(b)[:, None] * np.array([0.0, 0.0, 1.0])
+        ey = np.stack([-np.sin(a), np.cos(a), np.zeros(n)], axis=-1)
+        ez = np.cross(ex, ey)
+        self._rot = np.stack([ex, ey, ez], axis=1)  # (n_ant, 3, 3): rows are local axes
+
+    def __len__(self) -> int:
+        return len(self.xyz_m)
+
+    def local_angles(self, points_m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(theta', phi', d3d) from every antenna to every point, each (n_pt, n_ant)."""
+        p = np.asarray(points_m, float).reshape(-1, 3)
+        v = p[:, None, :] - self.xyz_m[None, :, :]  # (n_pt, n_ant, 3)
+        loc = np.einsum("akj,paj->pak", self._rot, v)
+        d = np.sqrt(np.einsum("pak,pak->pa", loc, loc))
+        dz = np.divide(loc[..., 2], d, out=np.ones_like(d), where=d > 0)
+        theta = np.degrees(np.arccos(np.clip(dz, -1.0, 1.0)))
+        phi = np.degrees(np.arctan2(loc[..., 1], loc[..., 0]))
+        return theta, phi, d
+
+    def gain_from_local(self, theta: np.ndarray, phi: np.ndarray) -> np.ndarray:
+        """G_E,max + A + 10 log10 AF in dBi for local angles."""
+        p = self.panel
+        return element_gain_dbi(theta, phi) + array_gain_db(theta, phi, p.rows, p.cols, p.d_v, p.d_h,
+                                                            p.etilt_deg)
+
+    def gain_dbi(self, points_m: np.ndarray) -> np.ndarray:
+        """Gain (dBi) of every antenna towards every point, (n_pt, n_ant)."""
+        theta, phi, _ = self.local_angles(points_m)
+        return self.gain_from_local(theta, phi)

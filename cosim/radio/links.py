@@ -1,0 +1,112 @@
+"""Link budgets, SINR and capacity (paper eqs. for SINR_U-B, Pw_U-I, SINR_U-I and C), vectorised.
+
+Powers in dBm, gains in dBi, losses in dB; SINR returned in linear units unless named ``_db``.
+Noise is thermal k_B T B at T = 290 K (-173.98 dBm/Hz) plus the receiver noise figure.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+K_BOLTZMANN = 1.380649e-23
+T_NOISE_K = 290.0
+#: thermal noise density at 290 K, dBm/Hz (-173.975)
+NOISE_DENSITY_DBM_HZ = 10.0 * np.log10(K_BOLTZMANN * T_NOISE_K) + 30.0
+
+
+def noise_dbm(bandwidth_hz: float, noise_figure_db: float = 0.0) -> float:
+    """Noise power k_B T B + NF in dBm (paper P_n = k_B T_K Bw, plus the noise figure)."""
+    return float(NOISE_DENSITY_DBM_HZ + 10.0 * np.log10(bandwidth_hz) + noise_figure_db)
+
+
+def dbm_to_mw(p_dbm: np.ndarray) -> np.ndarray:
+    return np.power(10.0, np.asarray(p_dbm, float) * 0.1)
+
+
+def mw_to_dbm(p_mw: np.ndarray) -> np.ndarray:
+    with np.errstate(divide="ignore"):
+        return 10.0 * np.log10(p_mw)
+
+
+def lin_to_db(x: np.ndarray) -> np.ndarray:
+    with np.errstate(divide="ignore"):
+        return 10.0 * np.log10(x)
+
+
+def serving_sinr(rx_dbm: np.ndarray, noise_dbm_: float) -> tuple[np.ndarray, np.ndarray]:
+    """(serving index (n,), SINR (n,) linear) from received powers (n, n_ant): the strongest antenna
+    serves, all others interfere (paper S_U-B, I_U-B, SINR_U-B)."""
+    p = dbm_to_mw(rx_dbm)
+    serving = np.argmax(p, axis=-1)
+    s = np.take_along_axis(p, serving[..., None], axis=-1)[..., 0]
+    i = p.sum(axis=-1) - s
+    return serving, s / (np.maximum(i, 0.0) + dbm_to_mw(noise_dbm_))
+
+
+def associate(rx_dbm: np.ndarray, active: np.ndarray, m: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per UAV, the (at most) ``m`` active devices with the strongest received power, strongest first.
+
+    Returns (index (n_uav, m) int, -1 where unused; mask (n_uav, m) bool). Paper: {j_1..j_m} = argmax.
+    """
+    rx = np.where(np.asarray(active, bool)[None, :], rx_dbm, -np.inf)
+    n_uav, n_dev = rx.shape
+    k = min(m, n_dev)
+    if k == 0:
+        return np.full((n_uav, m), -1), np.zeros((n_uav, m), bool)
+    if k < n_dev:
+        part = np.argpartition(-rx, k - 1, axis=1)[:, :k]
+    else:
+        part = np.broadcast_to(np.arange(n_dev), (n_uav, n_dev))
+    vals = np.take_along_axis(rx, part, axis=1)
+    order = np.argsort(-vals, axis=1, kind="stable")
+    idx = np.take_along_axis(part, order, axis=1)
+    mask = np.isfinite(np.take_along_axis(vals, order, axis=1))
+    idx = np.where(mask, idx, -1)
+    if k < m:
+        idx = np.concatenate([idx, np.full((n_uav, m - k), -1)], axis=1)
+        mask = np.concatenate([mask, np.zeros((n_uav, m - k), bool)], axis=1)
+    return idx, mask
+
+
+def power_split(logits: np.ndarray, epsilon: float = 1.0, mask: np.ndarray | None = None) -> np.ndarray:
+    """delta = epsilon * softmax(logits) over the valid entries of the last axis (0 elsewhere).
+
+    The paper's actor output: sum(delta) = epsilon (<= epsilon with masked-out slots).
+    """
+    z = np.asarray(logits, float)
+    if mask is not None:
+        z = np.where(mask, z, -np.inf)
+    zmax = np.max(z, axis=-1, keepdims=True)
+    zmax = np.where(np.isfinite(zmax), zmax, 0.0)
+    e = np.exp(z - zmax)
+    tot = e.sum(axis=-1, keepdims=True)
+    return epsilon * np.divide(e, tot, out=np.zeros_like(e), where=tot > 0)
+
+
+def iot_sinr(gain_db: np.ndarray, connected: np.ndarray, mask: np.ndarray, split: np.ndarray, active: np.ndarray,
+             uav_tx_dbm: float, iot_tx_dbm: float, noise_dbm_: float) -> tuple[np.ndarray, np.ndarray]:
+    """SINR (linear) of each UAV's connected links and the interference (mW) at each UAV.
+
+    ``gain_db`` (n_uav, n_dev) is the channel gain G_uav + G_iot - PL. Link k of UAV i carries the
+    share ``split[i, k]`` of the UAV's power ``uav_tx_dbm`` (paper Pw_ut delta_rj); the interference
+    at UAV i is the sum over active devices not connected to i, each at ``iot_tx_dbm`` (paper
+    I_U-I(i) = sum_j Pw_U-I(i, j) - sum_k Pw_U-I(i, j_k)).
+    """
+    g = dbm_to_mw(gain_db)  # linear gain, (n_uav, n_dev)
+    n_uav = g.shape[0]
+    rows = np.arange(n_uav)[:, None]
+    col = np.where(mask, connected, 0)
+    g_link = np.where(mask, g[rows, col], 0.0)
+    act = np.asarray(active, bool)
+    p_it = dbm_to_mw(iot_tx_dbm)
+    total = (g * act[None, :]).sum(axis=1) * p_it
+    own = (g_link * act[col] * mask).sum(axis=1) * p_it
+    interference = np.maximum(total - own, 0.0)
+    signal = np.asarray(split, float) * dbm_to_mw(uav_tx_dbm) * g_link
+    sinr = np.where(mask, signal / (interference + dbm_to_mw(noise_dbm_))[:, None], 0.0)
+    return sinr, interference
+
+
+def capacity_bps(sinr: np.ndarray, bandwidth_hz: float) -> np.ndarray:
+    """Shannon capacity B log2(1 + SINR) in bit/s (paper C(i, j_k, t))."""
+    return bandwidth_hz * np.log2(1.0 + np.maximum(sinr, 0.0))

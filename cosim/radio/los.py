@@ -1,0 +1,469 @@
+"""Line of sight over a DSM: a reference ray-march and the fast methods the radio model uses.
+
+Rule (all methods): the segment a -> b is NLoS when some DSM cell it crosses has a surface at or
+above the segment's height there. The cells holding the two endpoints are not tested (an antenna
+on its roof, a device under a canopy), cells off the grid are open, vertical segments are LoS.
+
+- :func:`los_reference`: samples every ``step_m`` (0.25 m) along the segment; the truth for tests.
+- :func:`los_march`: exact cell traversal (supercover), vectorised as one ragged gather over all
+  segments; each crossed cell is tested against the lowest line height over its column.
+- :class:`SlopeMap`: for a static endpoint e, the viewshed "horizon slope" S_e(cell) = max over the
+  cells q between e and the cell of (h_q - z_e) / d_q. LoS from e to a point p at horizontal
+  distance D is then ``z_p > z_e + D * S_e(cell(p))``: O(1) per UAV, since LoS from a fixed point
+  is monotone in the far end's height. Built once by marching rays from e to every border cell.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from cosim.world.dsm import DSM
+
+
+def _grid_coords(dsm: DSM, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    return (p[:, 0] - dsm.x0_m) / dsm.res_m, (p[:, 1] - dsm.y0_m) / dsm.res_m, p[:, 2]
+
+
+def los_reference(dsm: DSM, a: np.ndarray, b: np.ndarray, step_m: float = 0.25,
+                  max_samples: int = 2_000_000) -> np.ndarray:
+    """LoS per segment by fine sampling (``step_m``), (n,) bool. Straightforward; for tests."""
+    a = np.asarray(a, float).reshape(-1, 3)
+    b = np.asarray(b, float).reshape(-1, 3)
+    ny, nx = dsm.shape
+    flat = dsm.surface_m.ravel()
+    ua, va, za = _grid_coords(dsm, a)
+    ub, vb, zb = _grid_coords(dsm, b)
+    length = np.hypot(ub - ua, vb - va) * dsm.res_m
+    nsteps = np.maximum(np.ceil(length / step_m).astype(np.int64), 1)
+    cell_a = np.floor(va) * nx + np.floor(ua)
+    cell_b = np.floor(vb) * nx + np.floor(ub)
+    out = np.ones(len(a), bool)
+    start = 0
+    while start < len(a):
+        csum = np.cumsum(nsteps[start:] + 1)
+        stop = start + max(1, int(np.searchsorted(csum, max_samples)))
+        sl = slice(start, stop)
+        cnt = nsteps[sl] + 1
+        link = np.repeat(np.arange(stop - start), cnt)
+        first = np.concatenate([[0], np.cumsum(cnt)[:-1]])
+        k = np.arange(cnt.sum()) - np.repeat(first, cnt)
+        t = k / np.repeat(nsteps[sl], cnt)
+        u = np.repeat(ua[sl], cnt) + t * np.repeat(ub[sl] - ua[sl], cnt)
+        v = np.repeat(va[sl], cnt) + t * np.repeat(vb[sl] - va[sl], cnt)
+        z = np.repeat(za[sl], cnt) + t * np.repeat(zb[sl] - za[sl], cnt)
+        iu = np.floor(u)
+        iv = np.floor(v)
+        cell = iv * nx + iu
+        inside = (iu >= 0) & (iu < nx) & (iv >= 0) & (iv < ny)
+        test = inside & (cell != np.repeat(cell_a[sl], cnt)) & (cell != np.repeat(cell_b[sl], cnt))
+        idx = np.where(test, cell, 0).astype(np.int64)
+        hit = test & (flat[idx] >= z)
+        blocked = np.zeros(stop - start, bool)
+        blocked[link[hit]] = True
+        vertical = length[sl] < 1e-9
+        out[sl] = ~blocked | vertical
+        start = stop
+    return out
+
+
+class SegmentMarcher:
+    """Exact cell traversal (supercover) of many segments at once, as one ragged gather per stage.
+
+    Each segment is walked along its major axis one column at a time; in a column it crosses one or
+    two cells, each tested against the lowest line height over the column. Only the part of a
+    segment below the DSM's highest surface is walked. Stage 1 walks the first ``first_m`` metres
+    from the lower end (or, for a link with a ``witness``, a few columns around the blocking cell
+    found last time; for a link whose witness says LoS, everything); stage 2 walks the rest of the
+    segments still open. A witness only saves time: the answer does not depend on it.
+    """
+
+    def __init__(self, dsm: DSM, first_m: float = 32.0, witness_cols: int = 5):
+        ny, nx = dsm.shape
+        self.dsm = dsm
+        self.nx, self.ny = nx, ny
+        self.res = float(dsm.res_m)
+        self.x0, self.y0 = float(dsm.x0_m), float(dsm.y0_m)
+        side = max(nx, ny) + 2
+        pad = np.full((side, side), -np.inf, np.float32)
+        pad[1:ny + 1, 1:nx + 1] = dsm.surface_m
+        # one flat array: the x-major frame pad[q=iy, p=ix], then the y-major frame pad.T[q=ix, p=iy];
+        # square with a -inf border so that the row stride is one number and cells off the grid are open
+        self.flat = np.concatenate([pad.ravel(), np.ascontiguousarray(pad.T).ravel()])
+        self.stride = float(side)
+        self.hmax = float(dsm.surface_m.max()) if dsm.surface_m.size else -np.inf
+        self.first_m = float(first_m)
+        self.witness_cols = float(witness_cols)
+        self._g = np.arange(4096, dtype=np.float64)
+        self._origin4 = np.array([self.x0, self.y0, self.x0, self.y0])
+        self._box = np.array([nx, ny, nx, ny], dtype=np.float64)
+        # column orders (p0, q0, p1, q1) of (u_a, v_a, u_b, v_b) for case = 2 * x_major + swapped
+        self._perm = np.array([[1, 0, 3, 2], [3, 2, 1, 0], [0, 1, 2, 3], [2, 3, 0, 1]])
+        self._base = np.array([pad.size, pad.size, 0.0, 0.0])
+        self._woff = np.arange(-int(witness_cols), int(witness_cols) + 1, dtype=np.float64)
+
+    def _arange(self, n: int) -> np.ndarray:
+        if len(self._g) < n:
+            self._g = np.arange(max(n, 2 * len(self._g)), dtype=np.float64)
+        return self._g[:n]
+
+    def los(self, a: np.ndarray, b: np.ndarray, witness: np.ndarray | None = None) -> np.ndarray:
+        """LoS per segment a -> b, (n,) bool. See :meth:`los_witness`."""
+        return self.los_witness(a, b, witness)[0]
+
+    def los_witness(self, a: np.ndarray, b: np.ndarray,
+                    witness: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(LoS (n,) bool, witness (n,) float): the fraction along a -> b of a blocking cell, NaN if LoS.
+
+        Pass the witness of the previous call for the same links to re-test them faster.
+        """
+        a = np.asarray(a, float).reshape(-1, 3)
+        b = np.asarray(b, float).reshape(-1, 3)
+        n = len(a)
+        los = np.ones(n, bool)
+        wit = np.empty(n)
+        wit.fill(np.nan)
+        if n == 0:
+            return los, wit
+        mul, sub, where, minimum, maximum = np.multiply, np.subtract, np.where, np.minimum, np.maximum
+        uv = np.concatenate([a[:, :2], b[:, :2]], axis=1)
+        uv -= self._origin4
+        uv *= 1.0 / self.res  # (n, 4): u_a, v_a, u_b, v_b in grid units
+        za, zb = a[:, 2], b[:, 2]
+        virt_a = virt_b = None
+        if uv.min() < 0.0 or (uv - self._box).max() > 0.0:
+            uv, za, zb, virt_a, virt_b, keep = self._clip_to_grid(uv, za, zb)
+        else:
+            keep = None
+        d = np.abs(uv[:, 2:] - uv[:, :2])
+        xmaj = d[:, 0] >= d[:, 1]
+        swap = where(xmaj, uv[:, 2] < uv[:, 0], uv[:, 3] < uv[:, 1])
+        case = xmaj * 2 + swap
+        pq = uv[np.arange(n)[:, None], self._perm[case]]  # (n, 4): p0, q0, p1, q1
+        p0, q0, p1, q1 = pq.T
+        z0 = where(swap, zb, za)
+        z1 = where(swap, za, zb)
+        base = self._base[case]
+        length = sub(p1, p0)
+        inv = 1.0 / maximum(length, 1e-12)  # zero-length segments are dropped below
+        c0 = np.floor(p0)
+        mq = mul(sub(q1, q0), inv)
+        mz = mul(sub(z1, z0), inv)
+        st = self.stride
+        cell_0 = base + (np.floor(q0) + 1.0) * st + c0 + 1.0
+        cell_1 = base + (np.floor(q1) + 1.0) * st + np.floor(p1) + 1.0
+        if virt_a is not None:  # an end moved onto the grid's edge by clipping is not an endpoint cell
+            cell_0 = where(where(swap, virt_b, virt_a), -1.0, cell_0)
+            cell_1 = where(where(swap, virt_a, virt_b), -1.0, cell_1)
+        # runs (s = p - p0, grid units) where the line is at or below the highest surface
+        cross = (self.hmax - z0) / (mz + (mz == 0))  # unused where mz == 0
+        lo = where(mz < 0, maximum(cross, 0.0), 0.0)
+        hi = where(mz > 0, minimum(cross, length), length)
+        dead = ((mz == 0) & (z0 > self.hmax)) | (length <= 0)
+        if keep is not None:
+            dead |= ~keep
+        hi[dead] = -1.0
+        f = p0 - c0
+        ncol = np.floor(p1) - c0 + 1.0
+        todo = (hi >= lo).nonzero()[0]
+        if len(todo) == 0:
+            return los, wit
+        # the two end columns (the only ones holding endpoint cells, and where runs are clipped), as (n, 2)
+        Lt, ft = length[todo], f[todo]
+        last = ncol[todo] - 1.0
+        k = np.stack([np.zeros(len(todo)), last], axis=1)
+        s_a = np.stack([np.zeros(len(todo)), maximum(last - ft, 0.0)], axis=1)
+        s_b = np.stack([minimum(1.0 - ft, Lt), Lt], axis=1)
+        mqt, mzt, q0t = mq[todo][:, None], mz[todo][:, None], q0[todo][:, None]
+        zl = z0[todo][:, None] + minimum(s_a * mzt, s_b * mzt)
+        cidx = (base[todo] + st + c0[todo] + 1.0)[:, None] + k
+        ca, cb = cell_0[todo][:, None], cell_1[todo][:, None]
+        flat = self.flat
+        i1 = (np.floor(q0t + s_a * mqt) * st + cidx).astype(np.int64)
+        i2 = (np.floor(q0t + s_b * mqt) * st + cidx).astype(np.int64)
+        he = ((flat[i1] >= zl) & (i1 != ca) & (i1 != cb)) | ((flat[i2] >= zl) & (i2 != ca) & (i2 != cb))
+        blk_e = he[:, 0] | he[:, 1]
+        if blk_e.any():
+            side = (~he[blk_e, 0]).astype(np.int64)[:, None]
+            s_e = 0.5 * np.take_along_axis(s_a[blk_e] + s_b[blk_e], side, axis=1)[:, 0]
+            los[todo[blk_e]] = False
+            wit[todo[blk_e]] = s_e / maximum(Lt[blk_e], 1e-12)
+        inner = ~blk_e & (ncol[todo] > 2.0)
+        todo = todo[inner]
+        if len(todo) == 0:
+            return los, where(swap, 1.0 - wit, wit)
+        if witness is not None:
+            # a quick proof of NLoS as small (n, 2w+1) arrays: the columns around the old blocking point
+            w = np.asarray(witness, float)[todo]
+            has = w == w
+            ft, Lt, nct = f[todo], length[todo], ncol[todo]
+            s_w = where(swap[todo], 1.0 - w, w) * Lt
+            k = np.floor(where(has, s_w, 0.0) + ft)[:, None] + self._woff[None, :]
+            k = minimum(maximum(k, 1.0), (nct - 2.0)[:, None])
+            s_in = k - ft[:, None]
+            mqw, mzw, q0w, z0w = mq[todo][:, None], mz[todo][:, None], q0[todo][:, None], z0[todo][:, None]
+            zl = z0w + minimum(s_in * mzw, (s_in + 1.0) * mzw)
+            cidx = (base[todo] + st + c0[todo] + 1.0)[:, None] + k
+            q_in = q0w + s_in * mqw
+            i1 = (np.floor(q_in) * st + cidx).astype(np.int64)
+            i2 = (np.floor(q_in + mqw) * st + cidx).astype(np.int64)
+            hw = (flat[i1] >= zl) | (flat[i2] >= zl)
+            hw &= (has & (nct > 2.0))[:, None]
+            bw = hw.any(axis=1)
+            if bw.any():
+                kb = np.take_along_axis(k[bw], hw[bw].argmax(axis=1)[:, None], axis=1)[:, 0]
+                i_b = todo[bw]
+                los[i_b] = False
+                wit[i_b] = (kb + 0.5 - f[i_b]) / length[i_b]
+                todo = todo[~bw]
+            # everything else in one walk: links that were LoS, and the witnesses that failed
+            if len(todo):
+                P = np.stack([q0, z0, length, c0, f, ncol, mq, mz, base])[:, todo]
+                blk, frac = self._march(P, lo[todo], hi[todo])
+                los[todo[blk]] = False
+                wit[todo[blk]] = frac[blk]
+            return los, where(swap, 1.0 - wit, wit)
+        P = np.stack([q0, z0, length, c0, f, ncol, mq, mz, base])[:, todo]
+        lo_t, hi_t, L = lo[todo], hi[todo], length[todo]
+        # stage 1: the first metres from the lower end; stage 2: the rest
+        r1 = self.first_m / self.res
+        low0 = z0[todo] <= z1[todo]
+        s_lo = where(low0, lo_t, maximum(lo_t, L - r1))
+        s_hi = where(low0, minimum(hi_t, r1), hi_t)
+        rest_lo = where(low0, maximum(lo_t, r1), lo_t)
+        rest_hi = where(low0, hi_t, minimum(hi_t, L - r1))
+        blk, frac = self._march(P, s_lo, s_hi)
+        los[todo[blk]] = False
+        wit[todo[blk]] = frac[blk]
+        rest = ~blk & (rest_hi >= rest_lo)
+        if rest.any():
+            idx = rest.nonzero()[0]
+            blk2, frac2 = self._march(P[:, idx], rest_lo[idx], rest_hi[idx])
+            los[todo[idx[blk2]]] = False
+            wit[todo[idx[blk2]]] = frac2[blk2]
+        return los, where(swap, 1.0 - wit, wit)
+
+    def _clip_to_grid(self, uv: np.ndarray, za: np.ndarray, zb: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Liang-Barsky clip of the segments to the grid box (cells off the grid are open anyway)."""
+        d = uv[:, 2:] - uv[:, :2]
+        t0 = np.zeros(len(uv))
+        t1 = np.ones(len(uv))
+        for ax, lim in ((0, self.nx), (1, self.ny)):
+            p, dd = uv[:, ax], d[:, ax]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                ta, tb = (0.0 - p) / dd, (lim - p) / dd
+            par = dd == 0
+            out = par & ((p < 0) | (p > lim))
+            lo_t = np.where(par, 0.0, np.minimum(ta, tb))
+            hi_t = np.where(par, 1.0, np.maximum(ta, tb))
+            t0 = np.maximum(t0, lo_t)
+            t1 = np.minimum(t1, hi_t)
+            t1 = np.where(out, -1.0, t1)
+        keep = t1 >= t0
+        t0c, t1c = np.where(keep, t0, 0.0), np.where(keep, t1, 0.0)
+        new = np.concatenate([uv[:, :2] + d * t0c[:, None], uv[:, :2] + d * t1c[:, None]], axis=1)
+        np.clip(new, 0.0, self._box, out=new)
+        dz = zb - za
+        return new, za + dz * t0c, za + dz * t1c, t0c > 0, t1c < 1, keep
+
+    def _march(self, P: np.ndarray, s_lo: np.ndarray, s_hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Blocked flags and blocking fraction (along p0 -> p1) of segments with parameters ``P`` (see
+        :meth:`los_witness`), testing their inner columns (1 .. ncol-2) that meet [s_lo, s_hi]."""
+        q0, z0, L, c0, f, ncol, mq, mz, base = P
+        minimum, maximum, floor = np.minimum, np.maximum, np.floor
+        k_lo = maximum(floor(s_lo + f), 1.0)
+        cnt = maximum(minimum(floor(s_hi + f), ncol - 2.0) - k_lo + 1.0, 0.0).astype(np.int64)
+        ends = np.add.accumulate(cnt)
+        first = ends - cnt
+        total = int(ends[-1])
+        nwin = len(cnt)
+        if total == 0:
+            return np.zeros(nwin, bool), np.full(nwin, np.nan)
+        g = self._arange(total)
+        s_first = k_lo - f - first  # run at each column's entry is g + s_first (inner columns: no clipping)
+        rmq = mq.repeat(cnt)
+        q_in = g * rmq
+        q_in += (q0 + s_first * mq).repeat(cnt)
+        q_out = q_in + rmq
+        z_lo = g * mz.repeat(cnt)
+        z_lo += (z0 + (s_first + (mz < 0)) * mz).repeat(cnt)
+        col = g + (base + self.stride + c0 + k_lo + 1.0 - first).repeat(cnt)
+        st = self.stride
+        floor(q_in, out=q_in)
+        floor(q_out, out=q_out)
+        q_in *= st
+        q_in += col
+        q_out *= st
+        q_out += col
+        flat = self.flat
+        hit = np.zeros(total + 1, bool)
+        h = hit[:total]
+        np.greater_equal(flat[q_in.astype(np.int64)], z_lo, out=h)
+        h |= flat[q_out.astype(np.int64)] >= z_lo
+        blk = np.logical_or.reduceat(hit, first)
+        blk &= cnt > 0
+        frac = np.empty(nwin)
+        frac.fill(np.nan)
+        if blk.any():
+            hp = h.nonzero()[0]
+            fb = first[blk]
+            k_hit = k_lo[blk] + (hp[hp.searchsorted(fb)] - fb)
+            frac[blk] = (k_hit + 0.5 - f[blk]) / L[blk]
+        return blk, frac
+
+
+def _border_cells(iy0: int, iy1: int, ix0: int, ix1: int) -> tuple[np.ndarray, np.ndarray]:
+    """(iy, ix) of the border cells of the block [iy0, iy1) x [ix0, ix1)."""
+    xs = np.arange(ix0, ix1)
+    ys = np.arange(iy0 + 1, iy1 - 1)
+    iy = np.concatenate([np.full(len(xs), iy0), np.full(len(xs), iy1 - 1), ys, ys])
+    ix = np.concatenate([xs, xs, np.full(len(ys), ix0), np.full(len(ys), ix1 - 1)])
+    if iy1 - iy0 == 1:
+        iy, ix = iy[: len(xs)], ix[: len(xs)]
+    return iy, ix
+
+
+class SlopeMap:
+    """Horizon-slope maps S_e over a block of the DSM for static endpoints e (BS antennas, GDs).
+
+    ``slopes`` is (n_e, ny_r, nx_r) float32: LoS from e to a point p in the block is
+    ``z_p > z_e + D_h(e, p) * slopes[e, cell(p)]`` (D_h horizontal distance). Cells are filled by
+    marching rays from e to the centres of all border cells of the block (viewshed "R2" sweep),
+    each cell taking the largest slope of the rays that cross its centre column.
+    """
+
+    def __init__(self, dsm: DSM, endpoints_m: np.ndarray, region_m: tuple[float, float, float, float] | None = None,
+                 dtype: type = np.float32):
+        self.dsm = dsm
+        self.endpoints_m = np.asarray(endpoints_m, float).reshape(-1, 3)
+        ny, nx = dsm.shape
+        if region_m is None:
+            self.iy0, self.iy1, self.ix0, self.ix1 = 0, ny, 0, nx
+        else:
+            x_lo, y_lo, x_hi, y_hi = region_m
+            r = dsm.res_m
+            self.ix0 = int(np.clip(np.floor((x_lo - dsm.x0_m) / r), 0, nx - 1))
+            self.iy0 = int(np.clip(np.floor((y_lo - dsm.y0_m) / r), 0, ny - 1))
+            self.ix1 = int(np.clip(np.ceil((x_hi - dsm.x0_m) / r), self.ix0 + 1, nx))
+            self.iy1 = int(np.clip(np.ceil((y_hi - dsm.y0_m) / r), self.iy0 + 1, ny))
+        self.shape = (self.iy1 - self.iy0, self.ix1 - self.ix0)
+        self.slopes = np.empty((len(self.endpoints_m), *self.shape), dtype)
+        pad = np.full((ny + 2, nx + 2), -np.inf, np.float32)
+        pad[1:-1, 1:-1] = dsm.surface_m
+        # four marching frames, flat with their row stride: grid[q, p] with p growing away from e
+        self._frames = {}
+        for (major, flip), g in {(True, False): pad, (True, True): pad[:, ::-1], (False, False): pad.T,
+                                 (False, True): pad.T[:, ::-1]}.items():
+            g = np.ascontiguousarray(g)
+            self._frames[(major, flip)] = (g.ravel(), g.shape[1])
+        for i, e in enumerate(self.endpoints_m):
+            self.slopes[i] = self._build(e)
+
+    def _build(self, e: np.ndarray) -> np.ndarray:
+        dsm = self.dsm
+        ny, nx = dsm.shape
+        res = dsm.res_m
+        ue, ve, ze = (e[0] - dsm.x0_m) / res, (e[1] - dsm.y0_m) / res, e[2]
+        biy, bix = _border_cells(self.iy0, self.iy1, self.ix0, self.ix1)
+        ut, vt = bix + 0.5, biy + 0.5
+        out = np.full(self.shape[0] * self.shape[1], -np.inf, np.float32)
+        self._clip = not (0 <= ue < nx and 0 <= ve < ny)
+        du, dv = ut - ue, vt - ve
+        xmaj = np.abs(du) >= np.abs(dv)
+        for major in (True, False):
+            for flip in (False, True):
+                d_p = du if major else dv
+                sel = xmaj == major
+                sel &= (d_p < 0) if flip else (d_p >= 0)
+                if not sel.any():
+                    continue
+                grid = self._frames[(major, flip)]
+                lim_p = nx if major else ny
+                lim_q = ny if major else nx
+                pe, qe = (ue, ve) if major else (ve, ue)
+                pt = (ut if major else vt)[sel]
+                qt = (vt if major else ut)[sel]
+                if flip:
+                    pe, pt = lim_p - pe, lim_p - pt
+                self._rays(grid, lim_p, lim_q, pe, qe, ze, pt, qt, major, flip, out)
+        return out.reshape(self.shape)
+
+    def _rays(self, grid: tuple[np.ndarray, int], lim_p: int, lim_q: int, pe: float, qe: float, ze: float,
+              pt: np.ndarray, qt: np.ndarray, major: bool, flip: bool, out: np.ndarray, chunk: int = 128) -> None:
+        c0 = np.floor(pe)
+        ncol = (np.floor(pt) - c0).astype(np.int64) + 1  # columns 0..ncol-1 from e; column 0 holds e
+        order = np.argsort(ncol, kind="stable")
+        for lo in range(0, len(order), chunk):
+            sel = order[lo:lo + chunk]
+            self._ray_chunk(grid, lim_p, lim_q, pe, qe, ze, pt[sel], qt[sel], int(ncol[sel].max()), ncol[sel],
+                            major, flip, out)
+
+    def _ray_chunk(self, frame: tuple[np.ndarray, int], lim_p: int, lim_q: int, pe: float, qe: float, ze: float,
+                   pt: np.ndarray, qt: np.ndarray, kmax: int, ncol: np.ndarray, major: bool, flip: bool,
+                   out: np.ndarray) -> None:
+        if kmax < 2:
+            return
+        flat, stride = frame
+        f32 = np.float32
+        c0 = np.floor(pe)
+        f = pe - c0
+        length = (pt - pe).astype(f32)[None, :]
+        mq64 = (qt - qe) / np.maximum(pt - pe, 1e-12)
+        mq = mq64.astype(f32)[None, :]
+        k = np.arange(1, kmax, dtype=f32)[:, None]  # (K, rays): columns 1..kmax-1 from e
+        s_in = np.minimum(k - f32(f), length)  # past the ray's end (padding) stays at its end
+        s_out = np.minimum(s_in + f32(1.0), length)
+        q_in = s_in * mq
+        q_in += f32(qe)
+        q_out = s_out * mq
+        q_out += f32(qe)
+        col = (int(c0) + 1 + np.arange(1, kmax))[:, None]  # padded column index
+        # padded grid: one -inf border cell on each side, rows/cols shifted by +1
+        r_in = np.floor(q_in).astype(np.int64)
+        r_out = np.floor(q_out).astype(np.int64)
+        if self._clip:
+            np.clip(r_in, -1, lim_q, out=r_in)
+            np.clip(r_out, -1, lim_q, out=r_out)
+            col = np.clip(col, -1 + 1, lim_p + 1)
+        h = np.maximum(flat[(r_in + 1) * stride + col], flat[(r_out + 1) * stride + col])
+        h -= f32(ze)
+        scale = f32(self.dsm.res_m) * np.sqrt(f32(1.0) + mq * mq)
+        d = np.where(h > 0, s_in, s_out)
+        d *= scale
+        slope = h / d
+        slope[k >= ncol[None, :]] = -np.inf
+        cum = np.maximum.accumulate(slope, axis=0)
+        # a cell in column k takes the running max over columns 1..k-1; it sits at the column centre
+        r_mid = np.floor((q_in + q_out) * f32(0.5)).astype(np.int64)
+        pcell = (lim_p - col) if flip else (col - 1)
+        if major:
+            iy, ix = r_mid[1:] - self.iy0, np.broadcast_to(pcell[1:] - self.ix0, r_mid[1:].shape)
+        else:
+            iy, ix = np.broadcast_to(pcell[1:] - self.iy0, r_mid[1:].shape), r_mid[1:] - self.ix0
+        ny_r, nx_r = self.shape
+        m = (iy >= 0) & (iy < ny_r) & (ix >= 0) & (ix < nx_r) & (k[1:] < ncol[None, :])
+        np.maximum.at(out, iy[m] * nx_r + ix[m], cum[:-1][m])  # column-1 cells stay open (-inf)
+
+    def los(self, points_m: np.ndarray, d2d_m: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(LoS (n_pt, n_e) bool, inside (n_pt,) bool) from every endpoint to every point.
+
+        Rows of points off the block are not valid (``inside`` False): test those another way.
+        ``d2d_m`` (n_pt, n_e), the horizontal distances, may be passed when already known.
+        """
+        p = np.asarray(points_m, float).reshape(-1, 3)
+        iy, ix, inside = self.cell_of(p)
+        s = self.slopes[:, iy, ix].T  # (n_pt, n_e)
+        e = self.endpoints_m
+        if d2d_m is None:
+            d2d_m = np.hypot(p[:, None, 0] - e[None, :, 0], p[:, None, 1] - e[None, :, 1])
+        return p[:, None, 2] > e[None, :, 2] + d2d_m * s, inside
+
+    def cell_of(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(iy, ix, inside) of points in the block's own cell indices (clipped)."""
+        dsm = self.dsm
+        fx = np.floor((p[:, 0] - dsm.x0_m) / dsm.res_m) - self.ix0
+        fy = np.floor((p[:, 1] - dsm.y0_m) / dsm.res_m) - self.iy0
+        ny_r, nx_r = self.shape
+        inside = (fx >= 0) & (fx < nx_r) & (fy >= 0) & (fy < ny_r)
+        iy = np.minimum(np.maximum(fy, 0), ny_r - 1).astype(np.intp)
+        ix = np.minimum(np.maximum(fx, 0), nx_r - 1).astype(np.intp)
+        return iy, ix, inside

@@ -1,0 +1,248 @@
+"""The per-tick radio model of the urban application: UAV-BS SINR and UAV-IoT links over a DSM.
+
+Build a :class:`RadioModel` once per world (it precomputes the antenna frames and one LoS slope map
+per static endpoint: cell sites and ground devices), then call :meth:`RadioModel.step` every tick
+with the UAV and pedestrian-device positions. Everything is numpy, vectorised over UAVs x links.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from cosim.radio.antenna import PanelSpec, SectorAntennas
+from cosim.radio.links import (
+    associate,
+    capacity_bps,
+    dbm_to_mw,
+    iot_sinr,
+    lin_to_db,
+    noise_dbm,
+    power_split,
+    serving_sinr,
+)
+from cosim.radio.los import SegmentMarcher, SlopeMap
+from cosim.radio.params import RadioParams
+from cosim.radio.pathloss import ShadowFading, pathloss_db, shadow_sigma_db
+from cosim.radio.qos import ServiceProcess
+from cosim.world.dsm import DSM
+
+
+@dataclass
+class RadioTick:
+    """All link quantities of one tick. Devices are the GDs (first ``n_gd``) then the PDs."""
+
+    # UAV <-> BS antennas, (n_uav, n_ant)
+    bs_los: np.ndarray
+    bs_pathloss_db: np.ndarray
+    bs_gain_dbi: np.ndarray
+    bs_rx_dbm: np.ndarray
+    serving: np.ndarray  # (n_uav,) antenna index
+    sinr_ub_db: np.ndarray  # (n_uav,)
+    # UAV <-> IoT devices, (n_uav, n_dev)
+    dev_los: np.ndarray
+    dev_pathloss_db: np.ndarray
+    dev_rx_dbm: np.ndarray  # uplink power received at the UAV from each device at Pw_it (-inf if absent)
+    dev_active: np.ndarray  # (n_dev,)
+    # the m connected devices per UAV, strongest first, (n_uav, m)
+    connected: np.ndarray  # device index, -1 where unused
+    connected_mask: np.ndarray
+    split: np.ndarray  # power split delta actually applied (0 on unused slots)
+    link_pathloss_db: np.ndarray
+    link_sinr_db: np.ndarray  # -inf on unused slots
+    capacity_bps: np.ndarray
+    service: np.ndarray  # service type of the connected device (-1 unused)
+    qos: np.ndarray  # utility in [0, 1) per link (0 unused)
+    interference_dbm: np.ndarray  # (n_uav,) IoT interference at each UAV
+
+    @property
+    def qos_total(self) -> np.ndarray:
+        """(n_uav,) sum of the link utilities (the paper's Q_S per UAV)."""
+        return self.qos.sum(axis=1)
+
+
+class RadioModel:
+    """UAV radio links over a DSM (see the module doc).
+
+    Static inputs: ``antenna_xyz_m`` (n_ant, 3) with compass boresights ``antenna_azimuth_deg``
+    (n_ant,) and ``downtilt_deg``; ground devices ``gd_xyz_m`` (n_gd, 3); ``n_pd`` pedestrian-device
+    slots. ``region_m`` (x_min, y_min, x_max, y_max) bounds where the slope maps are kept (the UAV
+    task box, default the whole DSM); UAVs outside it fall back to ray marching. ``rng`` seeds the
+    service-type process and the optional shadow fading.
+    """
+
+    def __init__(self, dsm: DSM, antenna_xyz_m: np.ndarray, antenna_azimuth_deg: np.ndarray, gd_xyz_m: np.ndarray,
+                 n_pd: int, params: RadioParams | None = None, *, downtilt_deg: float | np.ndarray = 0.0,
+                 region_m: tuple[float, float, float, float] | None = None, rng: np.random.Generator | None = None,
+                 services: ServiceProcess | None = None):
+        self.dsm = dsm
+        self.params = p = params or RadioParams()
+        self.rng = rng if rng is not None else np.random.default_rng(0)
+        self.antennas = SectorAntennas(antenna_xyz_m, antenna_azimuth_deg, downtilt_deg,
+                                       PanelSpec(p.panel_rows, p.panel_cols, etilt_deg=p.etilt_deg))
+        self.n_ant = len(self.antennas)
+        self.gd_xyz_m = np.asarray(gd_xyz_m, float).reshape(-1, 3)
+        self.n_gd = len(self.gd_xyz_m)
+        self.n_pd = int(n_pd)
+        self.n_dev = self.n_gd + self.n_pd
+        # co-site sectors share one LoS map
+        sites, self._ant_site = np.unique(self.antennas.xyz_m, axis=0, return_inverse=True)
+        self._ant_site = self._ant_site.reshape(-1)
+        self.n_site = len(sites)
+        self.slopes = SlopeMap(dsm, np.concatenate([sites, self.gd_xyz_m]), region_m)
+        self.marcher = SegmentMarcher(dsm)
+        # heights above ground of the static ends (the 38.901 fallback needs h_BS)
+        ant = self.antennas.xyz_m
+        self._h_ant = ant[:, 2] - dsm.ground_at(ant[:, 0], ant[:, 1], 0.0)
+        self._h_gd = self.gd_xyz_m[:, 2] - dsm.ground_at(self.gd_xyz_m[:, 0], self.gd_xyz_m[:, 1], 0.0)
+        self._static_xy = np.concatenate([sites[:, :2], self.gd_xyz_m[:, :2]])
+        self.services = services or ServiceProcess(self.n_dev, self.rng)
+        if len(self.services.types) != self.n_dev:
+            raise ValueError("services must cover n_gd + n_pd devices")
+        self.noise_dbm = noise_dbm(p.bandwidth_hz, p.noise_figure_db)
+        self._witness: np.ndarray | None = None
+        self._shadow: ShadowFading | None = None
+        self._last_uav: np.ndarray | None = None
+        self._last_pd: np.ndarray | None = None
+
+    # -- LoS ------------------------------------------------------------------------------------
+
+    def los(self, uav_xyz_m: np.ndarray, pd_xyz_m: np.ndarray, pd_mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(BS LoS (n_uav, n_ant), device LoS (n_uav, n_dev)) for this tick (absent PDs: False)."""
+        uav = np.asarray(uav_xyz_m, float).reshape(-1, 3)
+        n_uav = len(uav)
+        d2s = np.hypot(uav[:, None, 0] - self._static_xy[None, :, 0], uav[:, None, 1] - self._static_xy[None, :, 1])
+        los_s, inside = self.slopes.los(uav, d2s)
+        if not inside.all():  # UAVs off the map block: march those links
+            out = ~inside
+            e = self.slopes.endpoints_m
+            a = np.repeat(e[None], out.sum(), axis=0).reshape(-1, 3)
+            b = np.repeat(uav[out][:, None], len(e), axis=1).reshape(-1, 3)
+            los_s[out] = self.marcher.los(a, b).reshape(-1, len(e))
+        bs_los = los_s[:, self._ant_site]
+        dev_los = np.zeros((n_uav, self.n_dev), bool)
+        dev_los[:, : self.n_gd] = los_s[:, self.n_site:]
+        mask = np.asarray(pd_mask, bool).reshape(self.n_pd)
+        if self.n_pd and mask.any():
+            pd = np.asarray(pd_xyz_m, float).reshape(self.n_pd, 3)
+            j = np.nonzero(mask)[0]
+            a = np.broadcast_to(pd[j][None], (n_uav, len(j), 3)).reshape(-1, 3)
+            b = np.broadcast_to(uav[:, None], (n_uav, len(j), 3)).reshape(-1, 3)
+            if self._witness is None or self._witness.shape[0] != n_uav:
+                self._witness = np.full((n_uav, self.n_pd), np.nan)
+                wit = None
+            else:
+                wit = self._witness[:, j].reshape(-1)
+            lo, w = self.marcher.los_witness(a, b, wit)
+            dev_los[:, self.n_gd + j] = lo.reshape(n_uav, len(j))
+            self._witness[:, j] = w.reshape(n_uav, len(j))
+        return bs_los, dev_los
+
+    # -- one tick -------------------------------------------------------------------------------
+
+    def step(self, uav_xyz_m: np.ndarray, pd_xyz_m: np.ndarray | None = None, pd_mask: np.ndarray | None = None,
+             split: np.ndarray | None = None, advance_services: bool = True) -> RadioTick:
+        """All link quantities for UAVs (n_uav, 3) and PD slots (n_pd, 3) with ``pd_mask`` (n_pd,).
+
+        ``split`` (n_uav, m) is the power split delta for the connected slots, strongest first
+        (default: epsilon shared equally by the connected devices); it is used as given (the actor's
+        softmax output, sum <= epsilon), see :func:`cosim.radio.links.power_split`.
+        """
+        p = self.params
+        uav = np.asarray(uav_xyz_m, float).reshape(-1, 3)
+        n_uav = len(uav)
+        if pd_xyz_m is None:
+            pd_xyz_m = np.zeros((self.n_pd, 3))
+        pd = np.asarray(pd_xyz_m, float).reshape(self.n_pd, 3)
+        pd_mask = np.ones(self.n_pd, bool) if pd_mask is None else np.asarray(pd_mask, bool).reshape(self.n_pd)
+        if advance_services:
+            self.services.step()
+        bs_los, dev_los = self.los(uav, pd, pd_mask)
+        h_ut = uav[:, 2] - self.dsm.ground_at(uav[:, 0], uav[:, 1], 0.0)
+        # geometry: antennas (gain from the panel frames) and devices
+        theta, phi, d3_bs = self.antennas.local_angles(uav)
+        gain_bs = self.antennas.gain_from_local(theta, phi)
+        dev = np.concatenate([self.gd_xyz_m, pd])
+        dv = uav[:, None, :] - dev[None, :, :]
+        d2_dev = np.hypot(dv[..., 0], dv[..., 1])
+        d3_dev = np.sqrt(d2_dev * d2_dev + dv[..., 2] ** 2)
+        h_dev = np.concatenate([self._h_gd, pd[:, 2] - self.dsm.ground_at(pd[:, 0], pd[:, 1], 0.0)])
+        # one path-loss call for both link sets: (n_uav, n_ant + n_dev)
+        d3 = np.concatenate([d3_bs, d3_dev], axis=1)
+        los = np.concatenate([bs_los, dev_los], axis=1)
+        h_other = np.concatenate([self._h_ant, h_dev])[None, :]
+        d2 = None
+        if np.any(h_ut <= 22.5):
+            d2_bs = np.hypot(uav[:, None, 0] - self.antennas.xyz_m[None, :, 0],
+                             uav[:, None, 1] - self.antennas.xyz_m[None, :, 1])
+            d2 = np.concatenate([d2_bs, d2_dev], axis=1)
+        pl = pathloss_db(d2 if d2 is not None else d3, d3, h_other, h_ut[:, None], p.carrier_ghz, los, p.pathloss)
+        if p.shadowing:
+            pl = pl + self._shadowing(uav, pd, h_ut, los)
+        pl_bs, pl_dev = pl[:, : self.n_ant], pl[:, self.n_ant:]
+        # UAV <- BS downlink
+        rx_bs = p.bs_tx_power_dbm + gain_bs + p.uav_antenna_gain_dbi - pl_bs
+        serving, sinr_ub = serving_sinr(rx_bs, self.noise_dbm)
+        # UAV <- IoT uplink powers, association, split, SINR, capacity, QoS
+        active = np.concatenate([np.ones(self.n_gd, bool), pd_mask])
+        g_dev = p.uav_antenna_gain_dbi + p.iot_antenna_gain_dbi - pl_dev
+        rx_dev = np.where(active[None, :], p.iot_tx_power_dbm + g_dev, -np.inf)
+        conn, cmask = associate(rx_dev, active, p.m_devices)
+        if split is None:
+            delta = power_split(np.zeros((n_uav, p.m_devices)), p.power_budget, cmask)
+        else:
+            delta = np.where(cmask, np.asarray(split, float).reshape(n_uav, p.m_devices), 0.0)
+        return self._iot(g_dev, pl_dev, conn, cmask, delta, active,
+                         dict(bs_los=bs_los, bs_pathloss_db=pl_bs, bs_gain_dbi=gain_bs, bs_rx_dbm=rx_bs,
+                              serving=serving, sinr_ub_db=lin_to_db(sinr_ub), dev_los=dev_los,
+                              dev_pathloss_db=pl_dev, dev_rx_dbm=rx_dev, dev_active=active))
+
+    def _iot(self, g_dev: np.ndarray, pl_dev: np.ndarray, conn: np.ndarray, cmask: np.ndarray, delta: np.ndarray,
+             active: np.ndarray, rest: dict) -> RadioTick:
+        p = self.params
+        sinr, interf = iot_sinr(g_dev, conn, cmask, delta, active, p.uav_tx_power_dbm, p.iot_tx_power_dbm,
+                                self.noise_dbm)
+        cap = np.where(cmask, capacity_bps(sinr, p.bandwidth_hz), 0.0)
+        col = np.where(cmask, conn, 0)
+        rows = np.arange(len(conn))[:, None]
+        service = np.where(cmask, self.services.types[col], -1)
+        qos = np.where(cmask, self.services.utility(cap, col), 0.0)
+        return RadioTick(**rest, connected=conn, connected_mask=cmask, split=delta,
+                         link_pathloss_db=np.where(cmask, pl_dev[rows, col], np.nan),
+                         link_sinr_db=np.where(cmask, lin_to_db(sinr), -np.inf), capacity_bps=cap,
+                         service=service, qos=qos, interference_dbm=lin_to_db(interf))
+
+    def with_split(self, tick: RadioTick, split: np.ndarray) -> RadioTick:
+        """The same tick (geometry, association) with another power split (n_uav, m)."""
+        p = self.params
+        g_dev = p.uav_antenna_gain_dbi + p.iot_antenna_gain_dbi - tick.dev_pathloss_db
+        delta = np.where(tick.connected_mask, np.asarray(split, float).reshape(tick.connected.shape), 0.0)
+        keep = {k: getattr(tick, k) for k in ("bs_los", "bs_pathloss_db", "bs_gain_dbi", "bs_rx_dbm", "serving",
+                                              "sinr_ub_db", "dev_los", "dev_pathloss_db", "dev_rx_dbm", "dev_active")}
+        return self._iot(g_dev, tick.dev_pathloss_db, tick.connected, tick.connected_mask, delta, tick.dev_active,
+                         keep)
+
+    def _shadowing(self, uav: np.ndarray, pd: np.ndarray, h_ut: np.ndarray, los: np.ndarray) -> np.ndarray:
+        shape = los.shape
+        if self._shadow is None or self._shadow.unit.shape != shape:
+            self._shadow = ShadowFading(shape, self.rng, self.params.shadow_corr_m)
+            moved = np.zeros(shape)
+        else:
+            mu = np.linalg.norm(uav - self._last_uav, axis=1)[:, None]
+            mp = np.concatenate([np.zeros(self.n_ant + self.n_gd),
+                                 np.linalg.norm(pd - self._last_pd, axis=1)])[None, :]
+            moved = mu + mp
+        self._last_uav, self._last_pd = uav.copy(), pd.copy()
+        return self._shadow.step(moved, shadow_sigma_db(h_ut[:, None], los, self.params.pathloss))
+
+    def reset(self) -> None:
+        """Forget per-link caches (LoS witnesses, shadowing state), e.g. at an episode start."""
+        self._witness = None
+        self._shadow = None
+        self._last_uav = self._last_pd = None
+
+
+def received_power_mw(rx_dbm: np.ndarray) -> np.ndarray:
+    """Convenience: dBm to mW (for energy bookkeeping of received power)."""
+    return dbm_to_mw(rx_dbm)

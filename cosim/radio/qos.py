@@ -1,0 +1,89 @@
+"""MEC quality of service: heterogeneous service types, their utility of capacity, and seeded changes.
+
+The paper says QoS grows with channel capacity and that devices request different service types
+that change over time by some distribution; it gives neither the utility nor the distribution.
+cosim uses (docs/RADIO.md, docs/DEVIATIONS.md):
+
+- **elastic** traffic (telemetry, offloading, bulk): u(C) = 1 - 2^(-C / r), concave, u(r) = 1/2;
+- **inelastic** (real-time video, AR): a logistic in C / r centred at the rate r, rescaled so that
+  u(0) = 0 and u -> 1 (Shenker 1995's two classes);
+
+with u in [0, 1) per link and a per-type weight. A device's type follows a Markov chain: each tick
+it keeps its type with probability 1 - p_switch, else draws anew from the stationary mix ``probs``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class ServiceType:
+    """One service class: reference rate ``rate_bps`` (u = 1/2 there), elastic or inelastic, weight."""
+
+    name: str
+    rate_bps: float
+    elastic: bool = True
+    weight: float = 1.0
+    steepness: float = 6.0  # logistic slope in units of C / r (inelastic only)
+
+    def __post_init__(self) -> None:
+        if not self.rate_bps > 0 or not self.weight > 0 or not self.steepness > 0:
+            raise ValueError(f"service {self.name!r}: rate, weight and steepness must be > 0")
+
+
+#: default mix: (type, stationary probability)
+DEFAULT_SERVICES: tuple[ServiceType, ...] = (
+    ServiceType("telemetry", 0.5e6, elastic=True),
+    ServiceType("offload", 5e6, elastic=True),
+    ServiceType("video", 2e6, elastic=False),
+    ServiceType("ar", 20e6, elastic=False),
+)
+DEFAULT_PROBS: tuple[float, ...] = (0.4, 0.3, 0.2, 0.1)
+
+
+def utility(capacity_bps: np.ndarray, service: np.ndarray,
+            services: tuple[ServiceType, ...] = DEFAULT_SERVICES) -> np.ndarray:
+    """QoS utility of each link's capacity for its service type index, weighted, in [0, weight)."""
+    c = np.maximum(np.asarray(capacity_bps, float), 0.0)
+    sidx = np.asarray(service, np.int64)
+    rate = np.array([s.rate_bps for s in services])[sidx]
+    el = np.array([s.elastic for s in services])[sidx]
+    a = np.array([s.steepness for s in services])[sidx]
+    w = np.array([s.weight for s in services])[sidx]
+    x = c / rate
+    u_el = -np.expm1(-np.log(2.0) * x)
+    s0 = 1.0 / (1.0 + np.exp(a))
+    u_in = (1.0 / (1.0 + np.exp(-a * (x - 1.0))) - s0) / (1.0 - s0)
+    return w * np.where(el, u_el, u_in)
+
+
+class ServiceProcess:
+    """Service type per device (n,), changing by a seeded Markov chain (see the module doc)."""
+
+    def __init__(self, n: int, rng: np.random.Generator, services: tuple[ServiceType, ...] = DEFAULT_SERVICES,
+                 probs: tuple[float, ...] = DEFAULT_PROBS, p_switch: float = 0.02):
+        p = np.asarray(probs, float)
+        if len(p) != len(services) or np.any(p < 0) or not np.isclose(p.sum(), 1.0):
+            raise ValueError("probs must be one probability per service, summing to 1")
+        if not 0.0 <= p_switch <= 1.0:
+            raise ValueError("p_switch must be in [0, 1]")
+        self.services = tuple(services)
+        self.probs = p / p.sum()
+        self.p_switch = float(p_switch)
+        self.rng = rng
+        self.types = rng.choice(len(p), size=n, p=self.probs)
+
+    def step(self) -> np.ndarray:
+        """Advance one tick; returns the types (n,) int."""
+        n = len(self.types)
+        switch = self.rng.random(n) < self.p_switch
+        new = self.rng.choice(len(self.probs), size=n, p=self.probs)
+        self.types = np.where(switch, new, self.types)
+        return self.types
+
+    def utility(self, capacity_bps: np.ndarray, device: np.ndarray) -> np.ndarray:
+        """Utility of capacities for devices ``device`` (same shape)."""
+        return utility(capacity_bps, self.types[np.asarray(device)], self.services)
