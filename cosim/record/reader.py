@@ -13,7 +13,6 @@ from typing import Any, BinaryIO
 
 import numpy as np
 import orjson
-from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.records import Attachment, Channel, DataEnd, Footer, Header, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
@@ -183,7 +182,7 @@ class LogReader:
             self._reader = make_reader(self._f)
             self._summary = self._reader.get_summary()
             self._header = self._reader.get_header()
-        except (McapError, OSError, ValueError, EOFError, Exception) as exc:  # noqa: BLE001 (any parse failure)
+        except Exception as exc:  # a torn or foreign file fails in many ways (McapError, struct.error, ...)
             self._f.close()
             raise DataError(f"not a readable MCAP log ({type(exc).__name__}: {exc}); {_HINT}",
                             file=self.path) from None
@@ -477,7 +476,7 @@ def recover(path: str | os.PathLike[str], out: str | os.PathLike[str], *, compre
                         rep.metadata += 1
                     elif isinstance(rec, DataEnd):
                         in_data = False
-            except Exception as exc:  # noqa: BLE001 (a torn tail raises whatever the cut produces)
+            except Exception as exc:  # a torn tail raises whatever the cut produces
                 rep.error = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
                 rep.complete = False
             if started:

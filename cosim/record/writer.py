@@ -21,6 +21,7 @@ import numpy as np
 from mcap.writer import CompressionType, Writer
 
 from cosim import __version__
+from cosim.errors import CosimError
 from cosim.record import encode as fx
 from cosim.record import schemas as js_schemas
 from cosim.record import types as rt
@@ -79,7 +80,10 @@ class Recorder:
         self._encoder = fx.TickEncoder(frame, self.static)
         self._static_msg = None  # cached SceneUpdate, restamped at each republish
 
-        self._file: BinaryIO = open(self.path, "wb")  # noqa: SIM115 (closed in close())
+        try:
+            self._file: BinaryIO = open(self.path, "wb")  # noqa: SIM115 (closed in close())
+        except OSError as exc:
+            raise CosimError(f"cannot create the log: {exc.strerror}", file=self.path) from None
         self._writer = Writer(self._file, chunk_size=chunk_size, compression=_COMPRESSION[compression])
         self._writer.start(profile="", library=LIBRARY)
         self._channels = self._register_channels()
@@ -175,7 +179,7 @@ class Recorder:
                     self._next_static_ns = ns + _ns(self.static_period_s) if self.static_period_s > 0 else 2**63
                 if due or self._last_gd is None or not np.array_equal(self._last_gd, tk.gd_xyz):
                     self._add(rt.GD_POINTS, ns, fx.point_cloud(ns, tk.gd_xyz, np.arange(len(tk.gd_xyz))))
-                    self._last_gd = tk.gd_xyz
+                    self._last_gd = tk.gd_xyz.copy()  # the caller may reuse its array
                 for topic, data in payloads:
                     self._add(topic, ns, data, sequence=self._ticks)
                 self._ticks += 1

@@ -241,3 +241,27 @@ def test_varying_pedestrian_count_and_empty_links(tmp_path):
     back = list(iter_ticks(tmp_path / "v.mcap"))
     assert back[1].pd_xyz.shape == (0, 3) and back[1].pd_ids.shape == (0,)
     assert all(a.equals(b.normalized()) for a, b in zip(back, ticks, strict=True))
+
+
+def test_ground_devices_written_on_change_even_in_a_reused_array(tmp_path):
+    scene = synthetic_scene()
+    ticks = list(synthetic_ticks(4, scene))
+    gd = np.array(scene.gd_xyz, float)
+    path = tmp_path / "gd.mcap"
+    with Recorder(path, frame=FRAME, static=scene, flush_interval_s=None) as rec:
+        for k, t in enumerate(ticks):
+            if k == 2:
+                gd[0, 0] += 5.0  # the caller moves a device in place
+            t.gd_xyz = gd
+            rec.write_tick(t)
+    with LogReader(path) as r:
+        assert [m.t_s for m in r.messages([rt.GD_POINTS])] == [0.0, 2.0]
+    back = list(iter_ticks(path))
+    assert back[1].gd_xyz[0, 0] + 5.0 == back[2].gd_xyz[0, 0] == back[3].gd_xyz[0, 0]
+
+
+def test_recorder_in_a_missing_folder_is_a_user_error(tmp_path):
+    from cosim.errors import CosimError
+
+    with pytest.raises(CosimError, match="cannot create the log"):
+        Recorder(tmp_path / "no" / "such" / "run.mcap", frame=FRAME, static=synthetic_scene())

@@ -1,0 +1,77 @@
+"""Recording cost at paper scale: ``python -m cosim.record.bench [--ticks N] [--uavs N] ...``.
+
+Prints the wall time per tick of ``write_tick`` (+ the MAVLink frames of a tick), its parts, and the
+file size per 1,000 ticks, for each compression.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import time
+from pathlib import Path
+
+from cosim.record import encode as fx
+from cosim.record.synthetic import synthetic_scene, synthetic_ticks
+from cosim.record.writer import Recorder
+from cosim.world.geo import GeoFrame
+
+FRAME = GeoFrame(52.52, 13.405, 34.0)
+FRAME_BYTES = bytes([0xFD, 28, 0, 0, 0, 1, 1, 33, 0, 0]) + bytes(30)  # GLOBAL_POSITION_INT-sized
+
+
+def measure(n_ticks: int = 1000, n_uav: int = 4, n_pd: int = 50, n_gd: int = 50, m: int = 5,
+            frames_per_uav: int = 4, compression: str = "zstd", flush_interval_s: float | None = 1.0,
+            folder: str | None = None) -> dict[str, float]:
+    """Record a synthetic run; returns µs per tick (total, tick only, encode only, normalize) and size."""
+    scene = synthetic_scene(n_uav=n_uav, n_gd=n_gd, n_building=300)
+    ticks = list(synthetic_ticks(n_ticks, scene, n_pd=n_pd, m=m))
+    with tempfile.TemporaryDirectory(dir=folder) as tmp:
+        path = Path(tmp) / "bench.mcap"
+        with Recorder(path, frame=FRAME, static=scene, compression=compression,
+                      flush_interval_s=flush_interval_s) as rec:
+            t_tick = 0.0
+            t0 = time.perf_counter()
+            for tk in ticks:
+                a = time.perf_counter()
+                rec.write_tick(tk)
+                t_tick += time.perf_counter() - a
+                for i in range(n_uav):
+                    for _ in range(frames_per_uav):
+                        rec.write_mavlink(tk.t_s, "from_uav", i + 1, FRAME_BYTES)
+            total = time.perf_counter() - t0
+        size = os.path.getsize(path)
+    norm = [t.normalized() for t in ticks]
+    enc = fx.TickEncoder(FRAME, scene.normalized())
+    a = time.perf_counter()
+    for i, tk in enumerate(norm):
+        enc.encode(tk, i * 10**9)
+    t_enc = time.perf_counter() - a
+    a = time.perf_counter()
+    for tk in ticks:
+        tk.normalized()
+    t_norm = time.perf_counter() - a
+    return {"total_us": total / n_ticks * 1e6, "tick_us": t_tick / n_ticks * 1e6, "encode_us": t_enc / n_ticks * 1e6,
+            "normalize_us": t_norm / n_ticks * 1e6, "mb_per_1000_ticks": size / n_ticks * 1000 / 1e6}
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--ticks", type=int, default=1000)
+    p.add_argument("--uavs", type=int, default=4)
+    p.add_argument("--pds", type=int, default=50)
+    p.add_argument("--gds", type=int, default=50)
+    p.add_argument("--m", type=int, default=5)
+    p.add_argument("--frames", type=int, default=4, help="MAVLink frames per UAV per tick")
+    a = p.parse_args()
+    print(f"{a.ticks} ticks, {a.uavs} UAVs, {a.pds} PDs, {a.gds} GDs, m = {a.m}, {a.frames} MAVLink frames/UAV/tick")
+    for comp in ("zstd", "lz4", "none"):
+        r = measure(a.ticks, a.uavs, a.pds, a.gds, a.m, a.frames, comp)
+        print(f"{comp:5s} {r['total_us']:7.0f} us/tick with MAVLink ({r['tick_us']:.0f} write_tick: "
+              f"{r['normalize_us']:.0f} checks, {r['encode_us']:.0f} encode); "
+              f"{r['mb_per_1000_ticks']:.2f} MB per 1000 ticks")
+
+
+if __name__ == "__main__":
+    main()
