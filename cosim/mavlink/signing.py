@@ -79,15 +79,6 @@ class Signing:
     def allowed_ids(self) -> frozenset[int]:
         return frozenset(getattr(mavlink2, f"MAVLINK_MSG_ID_{n}") for n in self.allow_unsigned)
 
-    def setup_parser(self, mav: mavlink2.MAVLink) -> None:
-        """Make ``mav`` verify signatures on decode (pymavlink's MAVLinkSigning state)."""
-        allowed = self.allowed_ids
-        mav.signing.secret_key = bytes(self.key)
-        mav.signing.link_id = int(self.link_id)
-        mav.signing.sign_outgoing = False
-        mav.signing.timestamp = signing_timestamp_now()
-        mav.signing.allow_unsigned_callback = lambda _mav, msg_id: msg_id in allowed
-
     def setup_encoder(self, mav: mavlink2.MAVLink) -> None:
         """Make ``mav`` sign what it packs."""
         mav.signing.secret_key = bytes(self.key)

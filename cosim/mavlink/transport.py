@@ -7,6 +7,7 @@ otherwise carries over). Bad frames are dropped and counted by kind, never raise
 
 from __future__ import annotations
 
+import hashlib
 import ipaddress
 import socket
 from collections import deque
@@ -56,16 +57,20 @@ class LinkStats:
 class Parser:
     """A per-datagram MAVLink parser over pymavlink's common dialect (MAVLink 1 and 2 frames).
 
-    Signing state (per-stream timestamps for replay protection) persists across datagrams; only
-    the byte buffer is reset.
+    With ``signing``, every frame must carry a valid MAVLink 2 signature (except the message types
+    ``signing.allow_unsigned``), with a timestamp newer than the last one accepted on its stream
+    (link id, sysid, compid); a stream's first frame may be at most a minute old. The check is done
+    here rather than by pymavlink, which records a stream's timestamp before it checks the signature
+    (so one forged frame with a future timestamp would lock the real sender out).
     """
 
     def __init__(self, signing: Signing | None = None):
         self._mav = mavlink2.MAVLink(None, 0, 0)
         self._mav.robust_parsing = True
         self._signing = signing
-        if signing is not None:
-            signing.setup_parser(self._mav)
+        self._key = bytes(signing.key) if signing is not None else b""
+        self._allowed = signing.allowed_ids if signing is not None else frozenset()
+        self._streams: dict[tuple[int, int, int], int] = {}
 
     def _reset(self) -> None:
         m = self._mav
@@ -77,8 +82,6 @@ class Parser:
     def parse(self, data: bytes, stats: LinkStats) -> list[mavlink2.MAVLink_message]:
         """The good messages in one datagram; everything else is counted in ``stats`` and dropped."""
         m = self._mav
-        if self._signing is not None:  # keep "now" current so stale new streams are refused
-            m.signing.timestamp = max(m.signing.timestamp, signing_timestamp_now())
         out: list[mavlink2.MAVLink_message] = []
         n = len(data)
         if n >= 8 and data[0] in (mavlink2.PROTOCOL_MARKER_V2, mavlink2.PROTOCOL_MARKER_V1):
@@ -118,25 +121,39 @@ class Parser:
             self._reset()
         return out
 
-    @staticmethod
-    def _classify(msg: mavlink2.MAVLink_message, stats: LinkStats, out: list[mavlink2.MAVLink_message]) -> None:
+    def _classify(self, msg: mavlink2.MAVLink_message, stats: LinkStats, out: list[mavlink2.MAVLink_message]) -> None:
         if isinstance(msg, mavlink2.MAVLink_bad_data):
             reason = str(getattr(msg, "reason", ""))
-            data = bytes(getattr(msg, "data", b""))
             if reason.startswith("invalid MAVLink CRC"):
                 stats.bad_crc += 1
-            elif reason.startswith("Invalid signature"):
-                signed = len(data) > 2 and data[0] == mavlink2.PROTOCOL_MARKER_V2 and data[2] & 1
-                if signed:
-                    stats.bad_signature += 1
-                else:
-                    stats.unsigned += 1
             else:
                 stats.malformed += 1
         elif isinstance(msg, mavlink2.MAVLink_unknown):
             stats.unknown += 1
-        else:
+        elif self._signing is None or self._signature_ok(msg, stats):
             out.append(msg)
+
+    def _signature_ok(self, msg: mavlink2.MAVLink_message, stats: LinkStats) -> bool:
+        buf = bytes(msg.get_msgbuf())
+        if not (buf[0] == mavlink2.PROTOCOL_MARKER_V2 and buf[2] & mavlink2.MAVLINK_IFLAG_SIGNED):
+            if msg.get_msgId() in self._allowed:
+                return True
+            stats.unsigned += 1
+            return False
+        if hashlib.sha256(self._key + buf[:-6]).digest()[:6] != buf[-6:]:
+            stats.bad_signature += 1
+            return False
+        stream = (buf[-13], msg.get_srcSystem(), msg.get_srcComponent())
+        ts = int.from_bytes(buf[-12:-6], "little")
+        last = self._streams.get(stream)
+        if (last is not None and ts <= last) or (last is None and ts + _NEW_STREAM_MAX_AGE < signing_timestamp_now()):
+            stats.bad_signature += 1  # replayed, or a stale new stream
+            return False
+        self._streams[stream] = ts
+        return True
+
+
+_NEW_STREAM_MAX_AGE = 60 * 100_000  # one minute in signing units (10 us)
 
 
 @dataclass(frozen=True)
