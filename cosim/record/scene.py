@@ -54,3 +54,13 @@ def boxes_from_dsm(dsm: DSM, max_boxes: int = 400, min_height_m: float = BUILDIN
         if len(boxes) <= max_boxes or t >= limit:
             return boxes[:max_boxes]
         t *= 2
+
+
+def static_scene_from_world(world, gd_xyz: np.ndarray, uav_start: np.ndarray, uav_dest: np.ndarray,
+                            max_boxes: int = 400):
+    """The :class:`~cosim.record.types.StaticScene` of a loaded ``cosim.world.world.World``."""
+    from cosim.record.types import StaticScene
+
+    return StaticScene(bs_xyz=world.sites.site_xyz_m, sector_azimuth_deg=world.sites.sector_azimuth_deg,
+                       building_boxes=boxes_from_dsm(world.dsm, max_boxes=max_boxes), gd_xyz=gd_xyz,
+                       uav_dest=uav_dest, uav_start=uav_start).normalized()

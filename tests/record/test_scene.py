@@ -58,3 +58,32 @@ def test_no_buildings_no_boxes_and_bad_cap():
     assert boxes_from_dsm(dsm).shape == (0, 6)
     with pytest.raises(ValueError):
         boxes_from_dsm(dsm, max_boxes=0)
+
+
+def test_static_scene_of_the_tiny_world(tiny_scenario, tmp_path):
+    """A real (tiny) world: its two blocks, three sites, GDs and tasks, recorded and read back."""
+    from cosim.config import load_scenario
+    from cosim.record import Recorder
+    from cosim.record.reader import LogReader
+    from cosim.record.scene import static_scene_from_world
+    from cosim.record.synthetic import synthetic_ticks
+    from cosim.world.world import load_world, place_ground_devices, uav_tasks
+
+    world = load_world(load_scenario(tiny_scenario))
+    rng = np.random.default_rng(world.scenario.seed)
+    gds = place_ground_devices(world, rng)
+    start, dest = uav_tasks(world, rng)
+    scene = static_scene_from_world(world, gds, start, dest)
+    assert len(scene.bs_xyz) == world.sites.n_sites and len(scene.gd_xyz) == 10
+    # the conftest DSM has blocks at x 20..60, y 20..60 (20 m) and x 130..170, y 120..180 (35 m)
+    assert _covered(scene.building_boxes, world.dsm)[world.dsm.building_mask].all()
+    assert sorted(set(scene.building_boxes[:, 5].round(1).tolist())) == [20.0, 35.0]
+    path = tmp_path / "tiny.mcap"
+    with Recorder(path, frame=world.frame, static=scene, flush_interval_s=None) as rec:
+        for t in synthetic_ticks(3, scene, n_pd=5, m=2):
+            rec.write_tick(t)
+    with LogReader(path) as r:
+        back = r.static()
+        assert np.array_equal(back.building_boxes, scene.building_boxes)
+        assert r.frame().lat0 == world.frame.lat0
+        assert r.summary().ticks == 3
