@@ -54,12 +54,19 @@ def _f64(a: object, shape_tail: tuple[int, ...], name: str) -> np.ndarray:
     return arr
 
 
+def _i64(a: object, name: str) -> np.ndarray:
+    arr = np.ascontiguousarray(a, dtype=np.int64)
+    if arr.ndim != 1:
+        raise ValueError(f"{name}: expected shape (N,), got {arr.shape}")
+    return arr
+
+
 @dataclass
 class TickRecord:
     """One tick of the co-simulation, as recorded and as read back.
 
-    Non-finite floats are stored as JSON ``null`` and read back as NaN. Float arrays are stored
-    as float64 (exact round trip); ``uav_mode`` is a string per UAV.
+    :meth:`normalized` gives the canonical form that is written (float64, int64, bool, str object
+    arrays); a tick read back equals it exactly, NaN and infinities included.
     """
 
     t_s: float  # simulated time of the tick, s (strictly increasing, >= 0)
@@ -85,10 +92,8 @@ class TickRecord:
 
     def normalized(self) -> TickRecord:
         """A copy with canonical dtypes (float64, int64, bool, str), shapes checked; raises ValueError."""
-        n = np.asarray(self.uav_pos).shape[0] if np.ndim(self.uav_pos) == 2 else -1
-        if n < 0:
-            raise ValueError(f"uav_pos: expected shape (n, 3), got {np.shape(self.uav_pos)}")
         pos = _f64(self.uav_pos, (3,), "uav_pos")
+        n = pos.shape[0]
         vel = _f64(self.uav_vel, (3,), "uav_vel")
         link_dev = np.ascontiguousarray(self.link_dev, dtype=np.int64)
         if link_dev.ndim != 2:
@@ -106,10 +111,10 @@ class TickRecord:
             uav_mode=np.asarray([str(s) for s in np.asarray(self.uav_mode).reshape(-1)], dtype=object),
             pd_xyz=_f64(np.reshape(self.pd_xyz, (-1, 3)) if np.size(self.pd_xyz) == 0 else self.pd_xyz, (3,),
                         "pd_xyz"),
-            pd_ids=np.ascontiguousarray(self.pd_ids, dtype=np.int64).reshape(-1),
+            pd_ids=_i64(np.reshape(self.pd_ids, -1) if np.size(self.pd_ids) == 0 else self.pd_ids, "pd_ids"),
             gd_xyz=_f64(np.reshape(self.gd_xyz, (-1, 3)) if np.size(self.gd_xyz) == 0 else self.gd_xyz, (3,),
                         "gd_xyz"),
-            serving_antenna=np.ascontiguousarray(self.serving_antenna, dtype=np.int64),
+            serving_antenna=_i64(self.serving_antenna, "serving_antenna"),
             sinr_ub_db=_f64(self.sinr_ub_db, (), "sinr_ub_db"),
             link_dev=link_dev,
             link_mask=np.ascontiguousarray(self.link_mask, dtype=bool),
@@ -131,9 +136,10 @@ class TickRecord:
         if out.pd_ids.size and (out.pd_ids.min() < 0 or out.pd_ids.max() >= 2**32):
             raise ValueError("pd_ids: expected ids in [0, 2**32)")
         used = link_dev[out.link_mask]
-        if used.size and (used.min() < 0 or used.max() >= out.gd_xyz.shape[0]):
-            raise ValueError(f"link_dev: a used slot names device {int(used.max() if used.max() >= 0 else used.min())},"
-                             f" outside gd_xyz (0..{out.gd_xyz.shape[0] - 1})")
+        bad = used[(used < 0) | (used >= out.gd_xyz.shape[0])]
+        if bad.size:
+            raise ValueError(f"link_dev: a used slot names device {int(bad[0])}, outside gd_xyz "
+                             f"(0..{out.gd_xyz.shape[0] - 1})")
         return out
 
     def equals(self, other: TickRecord) -> bool:

@@ -168,6 +168,10 @@ class Recorder:
             with self._lock:
                 if self._closed:
                     raise RecorderClosedError(f"{self.path}: recorder is closed")
+                k = tk.serving_antenna
+                if k.size and (k.min() < -1 or k.max() >= len(self._encoder.antenna_xyz)):
+                    raise ValueError(f"serving_antenna: expected -1 or an antenna index below "
+                                     f"{len(self._encoder.antenna_xyz)} (site-major), got {k.tolist()}")
                 if ns <= self._last_ns:
                     raise ValueError(f"tick time {tk.t_s!r} s does not increase (last {self._last_ns / 1e9!r} s)")
                 payloads = self._encoder.encode(tk, ns)

@@ -197,6 +197,8 @@ def _tick(**over) -> TickRecord:
     ("link_mask", np.ones((4, 4), bool), "link_capacity_bps|link_mask|power_split"),
     ("pd_ids", np.arange(3), "pd_ids"),
     ("link_dev", np.full((4, 5), 999), "link_dev"),
+    ("serving_antenna", np.array([0, 1, 2, 18]), "serving_antenna"),  # 6 sites x 3 sectors
+    ("serving_antenna", np.zeros((4, 1), int), "serving_antenna"),
     ("t_s", -1.0, "t_s"),
     ("t_s", float("nan"), "t_s"),
 ])
