@@ -35,11 +35,12 @@ class HoldParams:
 
     retarget_s: float = 300.0  # mean time between redraws of the target count
     p_leave: float = 0.5  # chance a person at the end of a walk leaves when the count is on target
-    min_walk_m: float = 100.0  # shortest walk drawn (keeps every walk longer than the check period)
+    min_walk_m: float = 100.0  # walks are drawn at least this long where the network allows
     check_period_s: float = 20.0  # every person is checked at least this often
+    max_speed_ms: float = 2.8  # fastest walker (SUMO's default pedestrian: 1.39 m/s x speedFactor <= 2)
     refill_s: float = 30.0  # an empty population refills to the target within about this long
     max_tries: int = 8  # destination draws before giving up on a walk
-    route_cache: int = 20000  # memoised (from, to) routes; cleared when full
+    route_cache: int = 50000  # memoised (from, to) routes, kept across episodes; cleared when full
 
 
 @dataclass(frozen=True)
@@ -104,6 +105,8 @@ class HoldDemand:
         self._cdf = w / w[-1] if len(w) and w[-1] > 0 else np.linspace(1.0 / max(len(w), 1), 1.0, len(w))
         self.pool = pool
         self._routes: dict[tuple[str, str], tuple[tuple[str, ...], float] | None] = {}
+        self._safe_m = self.p.check_period_s * self.p.max_speed_ms
+        self.route_lookups = self.route_hits = 0
         self.n_slots = int(n_slots)
         self.per_tick_checks = max(1, min(self.n_slots, math.ceil(self.n_slots * step_s / self.p.check_period_s)))
         self.max_add = max(1, math.ceil(self.pd_max * step_s / self.p.refill_s))
@@ -126,11 +129,14 @@ class HoldDemand:
         return float(self.length[edge] * self.rng.uniform(0.1, 0.9))
 
     def _route(self, a: str, b: str) -> tuple[tuple[str, ...], float] | None:
-        """SUMO's walking route a -> b (edges, length), memoised: computed from fixed end positions, so
-        a cached answer equals a fresh one and the cache never changes the traces."""
+        """SUMO's walking route a -> b: (edges, guaranteed length), memoised. Computed from fixed end
+        positions, so a cached answer equals a fresh one and the cache never changes the traces. The
+        guaranteed length counts only the edges between the first and the last (walked in full)."""
         key = (a, b)
         hit = self._routes.get(key, False)
+        self.route_lookups += 1
         if hit is not False:
+            self.route_hits += 1
             return hit  # type: ignore[return-value]
         if len(self._routes) >= self.p.route_cache:
             self._routes.clear()
@@ -140,22 +146,36 @@ class HoldDemand:
         except Exception:  # libsumo/traci TraCIException: unknown edge or no route
             stages = ()
         edges = tuple(e for s in stages for e in s.edges)
-        out = (edges, float(sum(s.length for s in stages))) if edges else None
+        out = (edges, float(sum(self.length.get(e, 0.0) for e in edges[1:-1]))) if edges else None
         self._routes[key] = out
         return out
 
-    def _walk(self, start: str, dest: str | None = None) -> tuple[tuple[str, ...], str, float] | None:
-        """A walk from ``start`` to ``dest`` (or a drawn destination): edges, end edge, end position."""
+    def _walk(self, start: str, dest: str | None = None) -> tuple[tuple[str, ...], str, float, float] | None:
+        """A walk from ``start`` to ``dest`` (or a drawn one): edges, end edge, end position, guaranteed
+        length; the first of ``max_tries`` draws at least ``min_walk_m`` long, else the longest."""
         best = None
         for i in range(self.p.max_tries):
             d = dest if (dest is not None and i == 0) else self._edge()
             r = self._route(start, d)
-            if r is None:
+            if r is None or (best is not None and r[1] <= best[3]):
                 continue
-            best = (r[0], d, self._pos(d))
+            best = (r[0], d, self._pos(d), r[1])
             if r[1] >= self.p.min_walk_m:
-                return best
+                break
         return best
+
+    def _queue(self, pid: str, start: str) -> bool:
+        """Append walks from ``start`` until one surely lasts longer than the check period: the last
+        queued walk then cannot end unseen. False if none could be found (the person will leave)."""
+        for _ in range(self.p.max_tries):
+            w = self._walk(start)
+            if w is None:
+                return False
+            self.api.person.appendWalkingStage(pid, w[0], w[2])
+            start = self.tail[pid] = w[1]
+            if w[3] >= self._safe_m:
+                return True
+        return False
 
     # ---- episode --------------------------------------------------------------------------------
     def reset(self, seed: int) -> None:
@@ -185,16 +205,14 @@ class HoldDemand:
             if first is None:
                 continue
             leave = staying >= self.pd_min and self.rng.random() < self.p.p_leave
-            second = None if leave else self._walk(first[1])
             pid = f"pd{self._serial}"
             self._serial += 1
             api.person.add(pid, origin, opos, depart=-3)  # -3: depart now (inserted in the next step)
             api.person.appendWalkingStage(pid, first[0], first[2])
-            if second is None:
+            self.tail[pid] = first[1]
+            if leave or not self._queue(pid, first[1]):
                 self.leaving.add(pid)
             else:
-                api.person.appendWalkingStage(pid, second[0], second[2])
-                self.tail[pid] = second[1]
                 staying += 1
             self.pending.add(pid)
         return staying
@@ -228,23 +246,17 @@ class HoldDemand:
                 continue
             rem = api.person.getRemainingStages(pid)
             if rem >= 2:
-                if rem == 2 and staying > self.target:  # shrink: drop the queued walk
-                    api.person.removeStage(pid, 1)
+                if staying > self.target:  # shrink: drop the queued walks, leave after this one
+                    for _ in range(rem - 1):
+                        api.person.removeStage(pid, 1)
                     self.leaving.add(pid)
                     staying -= 1
                 continue
-            # on its last queued walk: leave at its end, or queue the next walk
-            if staying > self.target or (staying - 1 >= self.pd_min and self.rng.random() < self.p.p_leave):
+            # on its last queued walk: leave at its end, or queue the next walks
+            if staying > self.target or (staying - 1 >= self.pd_min and self.rng.random() < self.p.p_leave) \
+                    or not self._queue(pid, self.tail[pid]):
                 self.leaving.add(pid)
                 staying -= 1
-                continue
-            nxt = self._walk(self.tail[pid])
-            if nxt is None:
-                self.leaving.add(pid)
-                staying -= 1
-                continue
-            api.person.appendWalkingStage(pid, nxt[0], nxt[2])
-            self.tail[pid] = nxt[1]
         room = self.target - total
         if room > 0:
             self._add(min(room, self.max_add), staying)

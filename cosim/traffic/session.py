@@ -192,15 +192,17 @@ class PedestrianSession:
 
     @classmethod
     def from_scenario(cls, scenario: Any, seed: int | None = None, **kw: Any) -> PedestrianSession:
-        """A session for a loaded :class:`cosim.config.Scenario` (its ``[sumo]`` and ``[episode]``)."""
+        """A session for a loaded :class:`cosim.config.Scenario` (its ``[sumo]``, ``[episode]`` and area);
+        keyword arguments override (e.g. ``pd_max=500``, ``backend="traci"``)."""
         s = scenario.sumo
         gframe = GeoFrame(scenario.origin.lat, scenario.origin.lon, scenario.origin.alt_m)
         frame = SumoFrame(net_location(s.net), gframe, s.offset_m)
         kw.setdefault("demand", getattr(s, "demand", "hold"))
         kw.setdefault("area", scenario.area.bounds)
-        return cls(s.net, routes=s.routes, step_s=scenario.episode.tick_s,
-                   seed=scenario.seed if seed is None else seed, pd_min=s.pd_min, pd_max=s.pd_max,
-                   device_height_m=s.device_height_m, frame=frame, **kw)
+        for key in ("pd_min", "pd_max", "device_height_m"):
+            kw.setdefault(key, getattr(s, key))
+        kw.setdefault("step_s", scenario.episode.tick_s)
+        return cls(s.net, routes=s.routes, seed=scenario.seed if seed is None else seed, frame=frame, **kw)
 
     def net_to_local(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Net x, y -> local x, y by the session's (affine) frame map, vectorised."""
@@ -349,7 +351,6 @@ class PedestrianSession:
         st.n_active = st.n_overflow = 0
         self._slot_of: dict[str, int] = {}
         self._free = list(range(self.max_persons))
-        self._prev_ids: tuple[str, ...] = ()
         self._fetch_ids: list[str] = []
         self._fetch_slots = np.zeros(0, dtype=np.intp)
         self._any_fresh = False
@@ -377,61 +378,99 @@ class PedestrianSession:
 
     def _advance(self) -> None:
         api = self._api
-        st = self.state
         try:
             api.simulationStep()
-            ids = api.person.getIDList()
-            if ids != self._prev_ids:
-                self._reslot(ids)
-            elif self._any_fresh:
-                st.fresh[:] = False
-                self._any_fresh = False
-            if self._fetch_ids:
-                self._fetch()
-            st.t_s = api.simulation.getTime()
-            st.tick += 1
-            st.n_active = len(ids)
-            if self._hold is not None:
-                self._hold.tick(st.t_s, st.ids, len(ids))
+            self.observe()
+            self.tick_demand()
         except SimulationError:
             raise
         except Exception as exc:
-            raise self._fail(exc, "", f"step at t = {st.t_s:g} s") from None
+            raise self._fail(exc, "", f"step at t = {self.state.t_s:g} s") from None
 
-    def _reslot(self, ids: tuple[str, ...]) -> None:
+    def tick_demand(self) -> None:
+        """The demand part of :meth:`step` (after :meth:`observe`): top up, extend or retire walks."""
+        if self._hold is not None:
+            self._hold.tick(self.state.t_s, self.state.ids, self.state.n_active)
+
+    def observe(self) -> int:
+        """Refresh the state from SUMO after a step (ids, slots, positions, time); return the active count.
+
+        :meth:`step` calls it; it is public for benchmarks that step SUMO themselves. Membership
+        changes come from the step's departed/arrived lists (cheap); ``len(getIDList())`` is the
+        count and a full re-slot from ``getIDList`` runs whenever the two disagree."""
+        api = self._api
         st = self.state
-        alive = set(ids)
-        slot_of = self._slot_of
+        ids = api.person.getIDList()
+        sim = api.simulation
+        arrived = sim.getArrivedPersonIDList()
+        departed = sim.getDepartedPersonIDList()
         if self._any_fresh:
             st.fresh[:] = False
             self._any_fresh = False
+        changed = arrived or departed or len(ids) != len(self._slot_of) + st.n_overflow
+        if changed and (st.n_overflow or not self._apply(arrived, departed, len(ids))):
+            self._reslot(ids)
+        if self._fetch_ids:
+            self._fetch()
+        st.t_s = sim.getTime()
+        st.tick += 1
+        st.n_active = len(ids)
+        return st.n_active
+
+    def _free_slot(self, p: str) -> None:
+        st = self.state
+        s = self._slot_of.pop(p)
+        st.ids[s] = None
+        st.mask[s] = False
+        st.xyz[s] = 0.0
+        heapq.heappush(self._free, s)
+
+    def _take_slot(self, p: str) -> None:
+        st = self.state
+        s = heapq.heappop(self._free)
+        self._slot_of[p] = s
+        st.ids[s] = p
+        st.mask[s] = True
+        st.fresh[s] = True
+        self._any_fresh = True
+
+    def _apply(self, arrived: Sequence[str], departed: Sequence[str], n_ids: int) -> bool:
+        """Incremental slot update from one step's arrivals and departures; False if it does not add up."""
+        slot_of = self._slot_of
+        gone = [p for p in arrived if p in slot_of]
+        arr = set(arrived)
+        new = [p for p in departed if p not in slot_of and p not in arr]
+        if len(slot_of) - len(gone) + len(new) != n_ids or len(new) > len(self._free) + len(gone):
+            return False
+        for p in gone:
+            self._free_slot(p)
+        for p in new:
+            self._take_slot(p)
+        self._changed(gone, new)
+        return True
+
+    def _reslot(self, ids: tuple[str, ...]) -> None:
+        """Full slot update from the complete id list."""
+        st = self.state
+        alive = set(ids)
+        slot_of = self._slot_of
         gone = [p for p in slot_of if p not in alive]
         for p in gone:
-            s = slot_of.pop(p)
-            st.ids[s] = None
-            st.mask[s] = False
-            st.xyz[s] = 0.0
-            heapq.heappush(self._free, s)
+            self._free_slot(p)
         new = [p for p in ids if p not in slot_of]
-        overflow = 0
-        for p in new:
-            if not self._free:
-                overflow += 1
-                continue
-            s = heapq.heappop(self._free)
-            slot_of[p] = s
-            st.ids[s] = p
-            st.mask[s] = True
-            st.fresh[s] = True
-            self._any_fresh = True
-        st.n_overflow = overflow
+        taken = new[: len(self._free)]
+        for p in taken:
+            self._take_slot(p)
+        st.n_overflow = len(new) - len(taken)
+        self._changed(gone, taken)
+
+    def _changed(self, gone: list[str], new: list[str]) -> None:
+        st = self.state
         if self._hold is not None:
             self._hold.gone(gone)
             self._hold.seen(new)
-        self._fetch_ids = [p for p in ids if p in slot_of] if overflow else list(ids)
-        self._fetch_slots = np.fromiter((slot_of[p] for p in self._fetch_ids), dtype=np.intp,
-                                        count=len(self._fetch_ids))
-        self._prev_ids = ids
+        self._fetch_ids = list(filter(None, st.ids))  # slot order
+        self._fetch_slots = np.flatnonzero(st.mask)
         if self.backend == "traci":
             self._subscribe(new)
 

@@ -92,8 +92,7 @@ def test_restart_resets_time_and_population(small_city: Path):
 @pytest.mark.parametrize(("lo", "hi"), [(5, 15), (12, 12), (0, 3)])
 def test_count_stays_in_range_over_a_long_run(small_city: Path, lo: int, hi: int):
     sc = load_scenario(small_city)
-    with PedestrianSession.from_scenario(sc, seed=2) as s:
-        s.pd_min, s.pd_max = lo, hi  # before start: the demand is built at start
+    with PedestrianSession.from_scenario(sc, seed=2, pd_min=lo, pd_max=hi) as s:
         s.start()
         counts = np.array([s.step().n for _ in range(4000)])
         made = s._hold._serial
