@@ -46,7 +46,8 @@ def circle_policy(speed: float = 3.0, period_s: float = 40.0) -> PolicyFn:
 class KinematicSim:
     """Drives a Fleet the way the co-simulation loop does: publish, act, poll, read commands, integrate."""
 
-    def __init__(self, fleet: Fleet, *, dt: float = 0.02, policy: PolicyFn | None = None):
+    def __init__(self, fleet: Fleet, *, dt: float = 0.02, policy: PolicyFn | None = None,
+                 engage: list[int] | None = None):
         self.fleet = fleet
         self.dt = dt
         self.t = 0.0
@@ -58,6 +59,8 @@ class KinematicSim:
         self.lock = threading.Lock()
         self.history: dict[int, np.ndarray] = {}  # time_boot_ms -> published positions
         self.last: FleetCommands | None = None
+        self.policy_vel: np.ndarray | None = None  # the policy's last action
+        self._engage = engage
         self._engaged = False
 
     def step(self) -> FleetCommands:
@@ -69,8 +72,10 @@ class KinematicSim:
                 self.history.pop(next(iter(self.history)))
             if self.link is not None and self.policy_fn is not None:
                 if not self._engaged:
-                    self._engaged = bool(self.link.engage().all())
-                self.link.send_actions(self.policy_fn(self.t, self.pos))
+                    ok = self.link.engage(self._engage)
+                    self._engaged = bool(ok[self._engage].all() if self._engage is not None else ok.all())
+                self.policy_vel = self.policy_fn(self.t, self.pos)
+                self.link.send_actions(self.policy_vel)
             f.poll()
             cmds = f.commands()
             self.last = cmds
