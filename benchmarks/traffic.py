@@ -73,7 +73,7 @@ def per_tick(scenario, n: int, blocks: int, block: int) -> dict[str, float]:
     return med
 
 
-def restarts(scenario, count: int) -> tuple[float, float, float]:
+def restarts(scenario, count: int) -> tuple[float, float, float, int]:
     from cosim.traffic import PedestrianSession
 
     s = PedestrianSession.from_scenario(scenario, seed=0)
@@ -88,8 +88,9 @@ def restarts(scenario, count: int) -> tuple[float, float, float]:
         s.reset(1000 + k)
         s.step()
     after = rss_mb()
+    cached = len(s._hold._routes) if s._hold else 0
     s.close()
-    return float(np.median(times)) * 1e3, before, after
+    return float(np.median(times)) * 1e3, before, after, cached
 
 
 def long_run(scenario, ticks: int) -> list[tuple[int, float, int]]:
@@ -129,10 +130,11 @@ def main() -> None:
     print("  (target: step+positions within +50% of the bare step)")
 
     n_restart = 100 if args.quick else 1000
-    ms, before, after = restarts(sc, n_restart)
+    ms, before, after, cached = restarts(sc, n_restart)
     print(f"\nrestart (load with a new seed + first step): {ms:.1f} ms median")
     print(f"memory: {before:.0f} MB before, {after:.0f} MB after {n_restart} restarts "
-          f"({after - before:+.1f} MB, {1024 * (after - before) / n_restart:+.2f} KB per restart)")
+          f"({after - before:+.1f} MB, {1024 * (after - before) / n_restart:+.2f} KB per restart; the route cache "
+          f"holds {cached} walks, bounded at 50,000)")
 
     n_ticks = 10_000 if args.quick else 100_000
     t0 = time.perf_counter()
