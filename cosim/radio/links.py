@@ -94,6 +94,8 @@ def iot_sinr(gain_db: np.ndarray, connected: np.ndarray, mask: np.ndarray, split
     """
     g = dbm_to_mw(gain_db)  # linear gain, (n_uav, n_dev)
     n_uav = g.shape[0]
+    if g.shape[1] == 0:
+        return np.zeros(np.shape(connected)), np.zeros(n_uav)
     rows = np.arange(n_uav)[:, None]
     col = np.where(mask, connected, 0)
     g_link = np.where(mask, g[rows, col], 0.0)

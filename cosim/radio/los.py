@@ -101,6 +101,27 @@ class SegmentMarcher:
         self._base = np.array([pad.size, pad.size, 0.0, 0.0])
         self._woff = np.arange(-int(witness_cols), int(witness_cols) + 1, dtype=np.float64)
 
+    def _column_hits(self, q_a: np.ndarray, q_b: np.ndarray, z_a: np.ndarray, z_b: np.ndarray, ratio: np.ndarray,
+                     col: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Hit flags of the (one or two) cells a column run crosses, each against the lowest line height
+        over its own part of the run; runs go from (q_a, z_a) to (q_b, z_b), ``ratio`` = dz/dq, ``col`` the
+        padded column index (frame base included). Returns (hit_a, hit_b, cell_a, cell_b)."""
+        f_a = np.floor(q_a)
+        f_b = np.floor(q_b)
+        # height where the run crosses into the next row (used only when the rows differ)
+        z_x = z_a + (np.maximum(f_a, f_b) - q_a) * ratio
+        z_x = np.where(f_a == f_b, z_b, z_x)
+        f_a *= self.stride
+        f_a += col
+        f_b *= self.stride
+        f_b += col
+        i_a = f_a.astype(np.int64)
+        i_b = f_b.astype(np.int64)
+        flat = self.flat
+        h_a = flat[i_a] >= np.minimum(z_a, z_x)
+        h_b = flat[i_b] >= np.minimum(z_x, z_b)
+        return h_a, h_b, i_a, i_b
+
     def _arange(self, n: int) -> np.ndarray:
         if len(self._g) < n:
             self._g = np.arange(max(n, 2 * len(self._g)), dtype=np.float64)
@@ -148,6 +169,7 @@ class SegmentMarcher:
         c0 = np.floor(p0)
         mq = mul(sub(q1, q0), inv)
         mz = mul(sub(z1, z0), inv)
+        ratio = mz / (mq + (mq == 0))  # dz/dq; unused where mq == 0 (a column then has one row)
         st = self.stride
         cell_0 = base + (np.floor(q0) + 1.0) * st + c0 + 1.0
         cell_1 = base + (np.floor(q1) + 1.0) * st + np.floor(p1) + 1.0
@@ -173,14 +195,12 @@ class SegmentMarcher:
         k = np.stack([np.zeros(len(todo)), last], axis=1)
         s_a = np.stack([np.zeros(len(todo)), maximum(last - ft, 0.0)], axis=1)
         s_b = np.stack([minimum(1.0 - ft, Lt), Lt], axis=1)
-        mqt, mzt, q0t = mq[todo][:, None], mz[todo][:, None], q0[todo][:, None]
-        zl = z0[todo][:, None] + minimum(s_a * mzt, s_b * mzt)
+        mqt, mzt, q0t, z0t = mq[todo][:, None], mz[todo][:, None], q0[todo][:, None], z0[todo][:, None]
         cidx = (base[todo] + st + c0[todo] + 1.0)[:, None] + k
         ca, cb = cell_0[todo][:, None], cell_1[todo][:, None]
-        flat = self.flat
-        i1 = (np.floor(q0t + s_a * mqt) * st + cidx).astype(np.int64)
-        i2 = (np.floor(q0t + s_b * mqt) * st + cidx).astype(np.int64)
-        he = ((flat[i1] >= zl) & (i1 != ca) & (i1 != cb)) | ((flat[i2] >= zl) & (i2 != ca) & (i2 != cb))
+        h1, h2, i1, i2 = self._column_hits(q0t + s_a * mqt, q0t + s_b * mqt, z0t + s_a * mzt, z0t + s_b * mzt,
+                                           ratio[todo][:, None], cidx)
+        he = (h1 & (i1 != ca) & (i1 != cb)) | (h2 & (i2 != ca) & (i2 != cb))
         blk_e = he[:, 0] | he[:, 1]
         if blk_e.any():
             side = (~he[blk_e, 0]).astype(np.int64)[:, None]
@@ -201,12 +221,11 @@ class SegmentMarcher:
             k = minimum(maximum(k, 1.0), (nct - 2.0)[:, None])
             s_in = k - ft[:, None]
             mqw, mzw, q0w, z0w = mq[todo][:, None], mz[todo][:, None], q0[todo][:, None], z0[todo][:, None]
-            zl = z0w + minimum(s_in * mzw, (s_in + 1.0) * mzw)
             cidx = (base[todo] + st + c0[todo] + 1.0)[:, None] + k
             q_in = q0w + s_in * mqw
-            i1 = (np.floor(q_in) * st + cidx).astype(np.int64)
-            i2 = (np.floor(q_in + mqw) * st + cidx).astype(np.int64)
-            hw = (flat[i1] >= zl) | (flat[i2] >= zl)
+            z_in = z0w + s_in * mzw
+            h1, h2, _, _ = self._column_hits(q_in, q_in + mqw, z_in, z_in + mzw, ratio[todo][:, None], cidx)
+            hw = h1 | h2
             hw &= (has & (nct > 2.0))[:, None]
             bw = hw.any(axis=1)
             if bw.any():
@@ -217,12 +236,12 @@ class SegmentMarcher:
                 todo = todo[~bw]
             # everything else in one walk: links that were LoS, and the witnesses that failed
             if len(todo):
-                P = np.stack([q0, z0, length, c0, f, ncol, mq, mz, base])[:, todo]
+                P = np.stack([q0, z0, length, c0, f, ncol, mq, mz, base, ratio])[:, todo]
                 blk, frac = self._march(P, lo[todo], hi[todo])
                 los[todo[blk]] = False
                 wit[todo[blk]] = frac[blk]
             return los, where(swap, 1.0 - wit, wit)
-        P = np.stack([q0, z0, length, c0, f, ncol, mq, mz, base])[:, todo]
+        P = np.stack([q0, z0, length, c0, f, ncol, mq, mz, base, ratio])[:, todo]
         lo_t, hi_t, L = lo[todo], hi[todo], length[todo]
         # stage 1: the first metres from the lower end; stage 2: the rest
         r1 = self.first_m / self.res
@@ -249,7 +268,7 @@ class SegmentMarcher:
         t1 = np.ones(len(uv))
         for ax, lim in ((0, self.nx), (1, self.ny)):
             p, dd = uv[:, ax], d[:, ax]
-            with np.errstate(divide="ignore", invalid="ignore"):
+            with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
                 ta, tb = (0.0 - p) / dd, (lim - p) / dd
             par = dd == 0
             out = par & ((p < 0) | (p > lim))
@@ -268,7 +287,7 @@ class SegmentMarcher:
     def _march(self, P: np.ndarray, s_lo: np.ndarray, s_hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Blocked flags and blocking fraction (along p0 -> p1) of segments with parameters ``P`` (see
         :meth:`los_witness`), testing their inner columns (1 .. ncol-2) that meet [s_lo, s_hi]."""
-        q0, z0, L, c0, f, ncol, mq, mz, base = P
+        q0, z0, L, c0, f, ncol, mq, mz, base, ratio = P
         minimum, maximum, floor = np.minimum, np.maximum, np.floor
         k_lo = maximum(floor(s_lo + f), 1.0)
         cnt = maximum(minimum(floor(s_hi + f), ncol - 2.0) - k_lo + 1.0, 0.0).astype(np.int64)
@@ -283,22 +302,14 @@ class SegmentMarcher:
         rmq = mq.repeat(cnt)
         q_in = g * rmq
         q_in += (q0 + s_first * mq).repeat(cnt)
-        q_out = q_in + rmq
-        z_lo = g * mz.repeat(cnt)
-        z_lo += (z0 + (s_first + (mz < 0)) * mz).repeat(cnt)
+        rmz = mz.repeat(cnt)
+        z_in = g * rmz
+        z_in += (z0 + s_first * mz).repeat(cnt)
         col = g + (base + self.stride + c0 + k_lo + 1.0 - first).repeat(cnt)
-        st = self.stride
-        floor(q_in, out=q_in)
-        floor(q_out, out=q_out)
-        q_in *= st
-        q_in += col
-        q_out *= st
-        q_out += col
-        flat = self.flat
+        h1, h2, _, _ = self._column_hits(q_in, q_in + rmq, z_in, z_in + rmz, ratio.repeat(cnt), col)
         hit = np.zeros(total + 1, bool)
         h = hit[:total]
-        np.greater_equal(flat[q_in.astype(np.int64)], z_lo, out=h)
-        h |= flat[q_out.astype(np.int64)] >= z_lo
+        np.logical_or(h1, h2, out=h)
         blk = np.logical_or.reduceat(hit, first)
         blk &= cnt > 0
         frac = np.empty(nwin)
@@ -332,8 +343,9 @@ class SlopeMap:
     """
 
     def __init__(self, dsm: DSM, endpoints_m: np.ndarray, region_m: tuple[float, float, float, float] | None = None,
-                 dtype: type = np.float32):
+                 dtype: type = np.float32, assign: str = "centre"):
         self.dsm = dsm
+        self.assign = assign
         self.endpoints_m = np.asarray(endpoints_m, float).reshape(-1, 3)
         ny, nx = dsm.shape
         if region_m is None:
@@ -366,6 +378,7 @@ class SlopeMap:
         biy, bix = _border_cells(self.iy0, self.iy1, self.ix0, self.ix1)
         ut, vt = bix + 0.5, biy + 0.5
         out = np.full(self.shape[0] * self.shape[1], -np.inf, np.float32)
+        self._best = np.full(out.shape, np.inf, np.float32)
         self._clip = not (0 <= ue < nx and 0 <= ve < ny)
         du, dv = ut - ue, vt - ve
         xmaj = np.abs(du) >= np.abs(dv)
@@ -424,24 +437,42 @@ class SlopeMap:
             np.clip(r_in, -1, lim_q, out=r_in)
             np.clip(r_out, -1, lim_q, out=r_out)
             col = np.clip(col, -1 + 1, lim_p + 1)
-        h = np.maximum(flat[(r_in + 1) * stride + col], flat[(r_out + 1) * stride + col])
-        h -= f32(ze)
+        h_in = flat[(r_in + 1) * stride + col] - f32(ze)
+        h_out = flat[(r_out + 1) * stride + col] - f32(ze)
+        # each cell against its own part of the column run: [s_in, s_x] and [s_x, s_out], s_x the row crossing
+        same = r_in == r_out
+        s_x = s_in + (np.maximum(r_in, r_out) - q_in) / np.where(mq == 0, f32(1.0), mq)
+        s_x = np.where(same, s_out, np.clip(s_x, s_in, s_out))
         scale = f32(self.dsm.res_m) * np.sqrt(f32(1.0) + mq * mq)
-        d = np.where(h > 0, s_in, s_out)
-        d *= scale
-        slope = h / d
-        slope[k >= ncol[None, :]] = -np.inf
+        with np.errstate(divide="ignore", invalid="ignore"):
+            sl_in = h_in / (np.where(h_in > 0, s_in, s_x) * scale)
+            sl_out = h_out / (np.where(h_out > 0, s_x, s_out) * scale)
+        slope = np.maximum(sl_in, sl_out)
+        pad = k >= ncol[None, :]
+        slope[pad] = -np.inf
         cum = np.maximum.accumulate(slope, axis=0)
-        # a cell in column k takes the running max over columns 1..k-1; it sits at the column centre
-        r_mid = np.floor((q_in + q_out) * f32(0.5)).astype(np.int64)
+        # a cell in column k takes the running max over columns 1..k-1, and the column's first cell when
+        # it is the second one; the cell is the ray's at the column centre
+        q_mid = (q_in + q_out) * f32(0.5)
+        r_mid = np.floor(q_mid).astype(np.int64)
+        second = (r_mid == r_out) & ~same
+        before = np.where(second[1:], np.maximum(cum[:-1], sl_in[1:]), cum[:-1])
         pcell = (lim_p - col) if flip else (col - 1)
         if major:
             iy, ix = r_mid[1:] - self.iy0, np.broadcast_to(pcell[1:] - self.ix0, r_mid[1:].shape)
         else:
             iy, ix = np.broadcast_to(pcell[1:] - self.iy0, r_mid[1:].shape), r_mid[1:] - self.ix0
         ny_r, nx_r = self.shape
-        m = (iy >= 0) & (iy < ny_r) & (ix >= 0) & (ix < nx_r) & (k[1:] < ncol[None, :])
-        np.maximum.at(out, iy[m] * nx_r + ix[m], cum[:-1][m])  # column-1 cells stay open (-inf)
+        m = (iy >= 0) & (iy < ny_r) & (ix >= 0) & (ix < nx_r) & ~pad[1:]
+        cell = iy[m] * nx_r + ix[m]
+        val = before[m]
+        if self.assign == "max":
+            np.maximum.at(out, cell, val)  # column-1 cells stay open (-inf)
+        else:  # the ray passing closest to the cell centre
+            off = np.abs(q_mid[1:] - (r_mid[1:] + f32(0.5)))[m]
+            np.minimum.at(self._best, cell, off)
+            sel = off <= self._best[cell]
+            out[cell[sel]] = val[sel]
 
     def los(self, points_m: np.ndarray, d2d_m: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(LoS (n_pt, n_e) bool, inside (n_pt,) bool) from every endpoint to every point.

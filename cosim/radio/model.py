@@ -69,13 +69,15 @@ class RadioModel:
     (n_ant,) and ``downtilt_deg``; ground devices ``gd_xyz_m`` (n_gd, 3); ``n_pd`` pedestrian-device
     slots. ``region_m`` (x_min, y_min, x_max, y_max) bounds where the slope maps are kept (the UAV
     task box, default the whole DSM); UAVs outside it fall back to ray marching. ``rng`` seeds the
-    service-type process and the optional shadow fading.
+    service-type process and the optional shadow fading. ``slope_map`` reuses the LoS maps of an
+    earlier model of the same world (:attr:`slopes`; its endpoints are the unique antenna
+    positions, then the GDs).
     """
 
     def __init__(self, dsm: DSM, antenna_xyz_m: np.ndarray, antenna_azimuth_deg: np.ndarray, gd_xyz_m: np.ndarray,
                  n_pd: int, params: RadioParams | None = None, *, downtilt_deg: float | np.ndarray = 0.0,
                  region_m: tuple[float, float, float, float] | None = None, rng: np.random.Generator | None = None,
-                 services: ServiceProcess | None = None):
+                 services: ServiceProcess | None = None, slope_map: SlopeMap | None = None):
         self.dsm = dsm
         self.params = p = params or RadioParams()
         self.rng = rng if rng is not None else np.random.default_rng(0)
@@ -90,7 +92,12 @@ class RadioModel:
         sites, self._ant_site = np.unique(self.antennas.xyz_m, axis=0, return_inverse=True)
         self._ant_site = self._ant_site.reshape(-1)
         self.n_site = len(sites)
-        self.slopes = SlopeMap(dsm, np.concatenate([sites, self.gd_xyz_m]), region_m)
+        static = np.concatenate([sites, self.gd_xyz_m])
+        if slope_map is None:
+            slope_map = SlopeMap(dsm, static, region_m)
+        elif slope_map.dsm is not dsm or not np.array_equal(slope_map.endpoints_m, static):
+            raise ValueError("slope_map was built for another DSM or other static endpoints (see static_endpoints)")
+        self.slopes = slope_map
         self.marcher = SegmentMarcher(dsm)
         # heights above ground of the static ends (the 38.901 fallback needs h_BS)
         ant = self.antennas.xyz_m
@@ -204,10 +211,13 @@ class RadioModel:
         sinr, interf = iot_sinr(g_dev, conn, cmask, delta, active, p.uav_tx_power_dbm, p.iot_tx_power_dbm,
                                 self.noise_dbm)
         cap = np.where(cmask, capacity_bps(sinr, p.bandwidth_hz), 0.0)
+        if self.n_dev == 0:
+            pl_dev = np.full((len(conn), 1), np.nan)
         col = np.where(cmask, conn, 0)
         rows = np.arange(len(conn))[:, None]
-        service = np.where(cmask, self.services.types[col], -1)
-        qos = np.where(cmask, self.services.utility(cap, col), 0.0)
+        types = self.services.types if self.n_dev else np.zeros(1, np.int64)
+        service = np.where(cmask, types[col], -1)
+        qos = np.where(cmask, self.services.utility(cap, col), 0.0) if self.n_dev else np.zeros(cap.shape)
         return RadioTick(**rest, connected=conn, connected_mask=cmask, split=delta,
                          link_pathloss_db=np.where(cmask, pl_dev[rows, col], np.nan),
                          link_sinr_db=np.where(cmask, lin_to_db(sinr), -np.inf), capacity_bps=cap,

@@ -6,7 +6,7 @@ cosim uses (docs/RADIO.md, docs/DEVIATIONS.md):
 
 - **elastic** traffic (telemetry, offloading, bulk): u(C) = 1 - 2^(-C / r), concave, u(r) = 1/2;
 - **inelastic** (real-time video, AR): a logistic in C / r centred at the rate r, rescaled so that
-  u(0) = 0 and u -> 1 (Shenker 1995's two classes);
+  u(0) = 0 and u -> 1 (u(r) = 0.499 at the default slope; Shenker 1995's two classes);
 
 with u in [0, 1) per link and a per-type weight. A device's type follows a Markov chain: each tick
 it keeps its type with probability 1 - p_switch, else draws anew from the stationary mix ``probs``.
