@@ -68,15 +68,17 @@ class DSM:
         iy = np.clip(fy, 0, ny - 1).astype(np.intp)
         return iy, ix, inside
 
-    def surface_at(self, x: np.ndarray, y: np.ndarray, outside: float = np.nan) -> np.ndarray:
-        """Surface height at points (nearest cell, vectorised); ``outside`` off the grid."""
+    def surface_at(self, x: np.ndarray, y: np.ndarray, outside: float | None = np.nan) -> np.ndarray:
+        """Surface height at points (nearest cell, vectorised); ``outside`` off the grid (None: the nearest
+        edge cell's value)."""
         iy, ix, inside = self.cell_index(x, y)
-        return np.where(inside, self.surface_m[iy, ix], outside)
+        return self.surface_m[iy, ix] if outside is None else np.where(inside, self.surface_m[iy, ix], outside)
 
-    def ground_at(self, x: np.ndarray, y: np.ndarray, outside: float = np.nan) -> np.ndarray:
-        """Terrain height at points (nearest cell, vectorised); ``outside`` off the grid."""
+    def ground_at(self, x: np.ndarray, y: np.ndarray, outside: float | None = np.nan) -> np.ndarray:
+        """Terrain height at points (nearest cell, vectorised); ``outside`` off the grid (None: the nearest
+        edge cell's value)."""
         iy, ix, inside = self.cell_index(x, y)
-        return np.where(inside, self.ground_m[iy, ix], outside)
+        return self.ground_m[iy, ix] if outside is None else np.where(inside, self.ground_m[iy, ix], outside)
 
     def cell_centres(self) -> tuple[np.ndarray, np.ndarray]:
         """1-D x (nx,) and y (ny,) coordinates of cell centres."""

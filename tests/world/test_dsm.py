@@ -126,6 +126,8 @@ def test_surface_at_is_vectorised_and_nan_outside():
     out = dsm.surface_at(np.array([5.0, 25.0, 31.0, 5.0]), np.array([5.0, 15.0, 5.0, -1.0]))
     np.testing.assert_array_equal(out[:2], [0.0, 5.0])
     assert np.isnan(out[2:]).all()
+    edge = dsm.surface_at(np.array([31.0, 5.0]), np.array([5.0, -1.0]), outside=None)
+    np.testing.assert_array_equal(edge, [2.0, 0.0])  # the nearest edge cells
     assert dsm.extent == (0.0, 0.0, 30.0, 20.0)
 
 

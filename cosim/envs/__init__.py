@@ -1,0 +1,1 @@
+"""The paper's MDPs as PettingZoo ParallelEnvs (numpy only, no torch)."""

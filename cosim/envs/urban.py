@@ -1,0 +1,552 @@
+"""The urban application as a PettingZoo ``ParallelEnv``: multi-UAV package delivery with MEC service.
+
+Paper, "Urban Application Overview/Model Design" and "MDP for Urban Application". Each UAV ``uav_i``
+flies from its origin to its destination (the primary task, PRI) while serving up to m IoT devices
+(GDs, then the SUMO pedestrians' PDs) with its power split (the secondary task, SEC).
+
+Per step and UAV:
+
+- **action** ``a`` in ``Box(-1, 1, (3 + m,))``: ``a[:3] * (v_xy, v_xy, v_z)`` is the velocity (m/s,
+  ENU; the horizontal speed is then capped at ``v_xy``), ``a[3:]`` are power-split logits for the
+  connected slots, strongest first; the split is ``epsilon * softmax(logit_scale * a[3:])`` over the
+  connected slots (paper eq. for delta, sum = epsilon).
+- **observation** (the paper's o_{i,k}, normalised, ``Box(-OBS_CLIP, OBS_CLIP)``): own position, the
+  destination, the distance to it, the closest UAV (relative position and distance), SINR_U-B, the m
+  connected devices (relative position, path loss, mask), then ``feature_dim`` slots for F_env (zeros
+  unless a feature model fills them with :meth:`UrbanEnv.set_features`). :attr:`UrbanEnv.obs_layout`
+  names the slices.
+- **rewards**: the primary reward r with the paper's seven terms (see :class:`RewardWeights`) plus
+  terminal bonus/penalties; the secondary reward r_hat = the UAV's QoS is returned in
+  ``infos[agent]["reward_secondary"]``.
+
+The env owns the clock: one step = one SUMO step = ``tick_s``. UAVs that arrive, crash, run out of
+battery or leave the task box terminate and leave ``agents``; all are truncated at T_end.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from functools import partial
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
+
+from cosim.config import DEFAULT_SCENARIO, Scenario, load_scenario, resolve_scenario
+from cosim.envs.maps import draw_map, resolve_maps
+from cosim.errors import CosimError, ScenarioError
+from cosim.radio.model import RadioModel, RadioTick
+from cosim.radio.params import RadioParams
+from cosim.radio.qos import ServiceProcess
+from cosim.traffic.session import PedestrianSession
+from cosim.uav.energy import EnergyMeter, UavType, uav_type
+from cosim.uav.kinematics import clip_velocity
+from cosim.world.world import World, load_world, place_ground_devices, uav_tasks
+
+OBS_CLIP = 10.0
+
+
+class ActionError(CosimError, ValueError):
+    """An action that cannot be applied (NaN, wrong shape, unknown agent)."""
+
+
+@dataclass(frozen=True)
+class RewardWeights:
+    """alpha_1..alpha_7 of the paper's reward r and the terminal terms (documented in docs/ENVIRONMENT.md).
+
+    r = a1 (d_D(k) - d_D(k+1))                  progress to the destination, per metre
+      + a2 (h_d(k) - h_d(k+1))                  closing the height difference to the destination, per metre
+      + a3 (SINR(k+1) - SINR(k))                SINR_U-B change, per dB (clipped at sinr_clip_db)
+      + a4 (EC(k) - EC(k+1))                    energy used this step, per kJ
+      + a5 (Q_S(k+1) - Q_S(k))                  QoS change (sum of link utilities)
+      + a6 P(k+1)                               collision-risk penalty P in [0, 1] (a6 < 0)
+      + a7 (min(d_u, d_safe)(k+1) - min(d_u, d_safe)(k))   separation from the closest UAV, per metre
+    """
+
+    progress: float = 1.0
+    height: float = 0.2
+    sinr: float = 0.05
+    energy: float = 0.5
+    qos: float = 1.0
+    risk: float = -2.0
+    separation: float = 0.2
+    arrival: float = 100.0
+    crash: float = -100.0
+    battery: float = -100.0
+    out_of_box: float = -100.0
+    time: float = -0.1  # per step, for each UAV still flying (the PRI task minimises completion time)
+
+
+@dataclass(frozen=True)
+class UrbanConfig:
+    """Env parameters that are not part of a map (scenario files hold the map's)."""
+
+    v_xy_mps: float | None = None  # horizontal speed limit; default: the UAV type's v_max_h
+    v_z_mps: float | None = None  # vertical speed limit; default: the UAV type's v_max_z
+    energy_model: str = "zeng"  # flight power: zeng | paper | paper-printed (cosim.uav.energy)
+    logit_scale: float = 3.0
+    uav_collision_m: float = 5.0  # closer than this: both UAVs crash
+    safe_separation_m: float = 30.0  # d_safe of the separation term and the risk penalty
+    building_clearance_m: float = 10.0  # risk penalty ramps up when closer than this above the DSM
+    sinr_clip_db: float = 40.0
+    feature_dim: int = 0
+    reward: RewardWeights = field(default_factory=RewardWeights)
+    radio: dict[str, Any] = field(default_factory=dict)  # RadioParams overrides (e.g. shadowing=True)
+    sumo_demand: str = "hold"
+    # "black death" for libraries that need a fixed agent set (SuperSuit's vector envs): finished UAVs stay in
+    # `agents` with zero observations and rewards, and every agent is terminated/truncated at the episode's end
+    keep_finished: bool = False
+
+
+@dataclass
+class EpisodeMetrics:
+    """Per-UAV episode metrics (the paper's Table reports QoS and completion time)."""
+
+    success: np.ndarray
+    completion_time_s: np.ndarray  # NaN where not arrived
+    qos_sum: np.ndarray
+    qos_steps: np.ndarray
+    energy_j: np.ndarray
+    collisions: np.ndarray
+    outcome: list[str]
+
+    def summary(self) -> dict[str, Any]:
+        ok = self.success
+        return {
+            "success_rate": float(ok.mean()),
+            "completion_time_s": float(np.nanmean(self.completion_time_s)) if ok.any() else None,
+            "mean_qos": float(self.qos_sum.sum() / max(self.qos_steps.sum(), 1)),
+            "energy_j": float(self.energy_j.sum()),
+            "collisions": int(self.collisions.sum()),
+        }
+
+
+@dataclass
+class _MapState:
+    """What is fixed per map: the world, GDs, the radio model's static part."""
+
+    scenario: Scenario
+    world: World
+    gd_xyz: np.ndarray
+    radio: RadioModel
+    params: RadioParams
+    uav: UavType
+
+
+def _radio_params(sc: Scenario, overrides: dict[str, Any]) -> RadioParams:
+    base = {k: getattr(sc.radio, k) for k in ("carrier_ghz", "bandwidth_mhz", "bs_tx_power_dbm", "uav_tx_power_dbm",
+                                              "iot_tx_power_dbm", "noise_figure_db", "m_devices", "power_budget",
+                                              "pathloss")}
+    base.update(overrides)
+    return RadioParams(**base)
+
+
+class UrbanEnv(ParallelEnv):
+    """Multi-UAV delivery + MEC over one of a set of maps (see the module doc).
+
+    ``maps``: scenario names/paths, a set name from ``mapsets.toml`` (``"train"``) or one scenario
+    (default ``city-0``); ``reset(seed, options={"map": name})`` picks one, else a random map of the
+    set is drawn per episode. ``n_uavs`` overrides the scenario's UAV count only when it matches.
+    """
+
+    metadata = {"name": "cosim_urban_v0", "render_modes": ["ansi"], "is_parallelizable": True}
+
+    def __init__(self, maps: str | list[str] | tuple[str, ...] = DEFAULT_SCENARIO, *,
+                 config: UrbanConfig | None = None, render_mode: str | None = None):
+        self.config = cfg = config or UrbanConfig()
+        if render_mode not in (None, *self.metadata["render_modes"]):
+            raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}")
+        self.render_mode = render_mode
+        self.map_names = resolve_maps(maps)
+        self._maps: dict[str, _MapState] = {}
+        first = self._map(self.map_names[0])
+        sc = first.scenario
+        self.n_uav = sc.uavs.count
+        self.m = first.params.m_devices
+        for name in self.map_names[1:]:  # every map of a set must agree on the spaces
+            other = load_scenario(resolve_scenario(name))
+            if other.uavs.count != self.n_uav or other.radio.m_devices != self.m:
+                raise CosimError(f"map {name} has {other.uavs.count} UAVs / m = {other.radio.m_devices}; "
+                                 f"the set needs {self.n_uav} / {self.m}", file=other.path)
+        self.possible_agents = [f"uav_{i}" for i in range(self.n_uav)]
+        self.agents: list[str] = []
+        self._index = {a: i for i, a in enumerate(self.possible_agents)}
+        m = self.m
+        layout: dict[str, slice] = {}
+        off = 0
+        for name, size in (("position", 3), ("destination", 3), ("distance", 1), ("closest_uav", 3),
+                           ("closest_distance", 1), ("sinr_ub", 1), ("devices", 5 * m), ("features", cfg.feature_dim)):
+            layout[name] = slice(off, off + size)
+            off += size
+        self.obs_layout = layout
+        self.obs_dim = off
+        self._obs_space = spaces.Box(-OBS_CLIP, OBS_CLIP, (self.obs_dim,), np.float32)
+        self._act_space = spaces.Box(-1.0, 1.0, (3 + m,), np.float32)
+        self._features = np.zeros((self.n_uav, cfg.feature_dim), np.float32)
+        self._session: PedestrianSession | None = None
+        self._session_map: str | None = None
+        self._rng = np.random.default_rng()
+        self.current: _MapState = first
+        self.t_s = 0.0
+        self.tick = 0
+
+    # ---- PettingZoo API ---------------------------------------------------------------------------
+
+    def observation_space(self, agent: str) -> spaces.Box:
+        """The same cached space object for every agent and call (the PettingZoo API test checks identity)."""
+        return self._obs_space
+
+    def action_space(self, agent: str) -> spaces.Box:
+        return self._act_space
+
+    def reset(self, seed: int | None = None, options: dict[str, Any] | None = None):
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+        options = options or {}
+        name = options.get("map") or draw_map(self.map_names, self._rng)
+        ms = self._map(name)
+        self.current = ms
+        sc = ms.scenario
+        ep_seed = int(self._rng.integers(2**31 - 1))
+        ep_rng = np.random.default_rng(ep_seed)
+        self.episode_seed = ep_seed
+        # pedestrians (one libsumo simulation per process: reuse the session, switch maps by restarting)
+        if self._session is None or self._session_map != name:
+            if self._session is not None:
+                self._session.close()
+            self._session = PedestrianSession.from_scenario(sc, seed=ep_seed, demand=self.config.sumo_demand,
+                                                            ground_m=partial(ms.world.dsm.ground_at, outside=None))
+            self._session_map = name
+            pds = self._session.start(ep_seed)
+        else:
+            pds = self._session.reset(ep_seed)
+        self._pds = pds
+        # radio: fresh service process and caches per episode
+        ms.radio.services = ServiceProcess(ms.radio.n_dev, np.random.default_rng(ep_rng.integers(2**63)))
+        ms.radio.rng = np.random.default_rng(ep_rng.integers(2**63))
+        ms.radio.reset()
+        # UAVs
+        start, dest = uav_tasks(ms.world, ep_rng)
+        n = self.n_uav
+        self.pos = start.astype(np.float64).copy()
+        self.dest = dest.astype(np.float64)
+        self.vel = np.zeros((n, 3))
+        self.energy = EnergyMeter(n, ms.uav, self.config.energy_model)
+        self.alive = np.ones(n, bool)
+        self.split = np.zeros((n, self.m))
+        self.t_s = 0.0
+        self.tick = 0
+        self._features[:] = 0.0
+        self.agents = list(self.possible_agents)
+        self.metrics = EpisodeMetrics(np.zeros(n, bool), np.full(n, np.nan), np.zeros(n), np.zeros(n, np.int64),
+                                      np.zeros(n), np.zeros(n, np.int64), [""] * n)
+        self.radio_tick = ms.radio.step(self.pos, pds.xyz, pds.mask, None, advance_services=False)
+        self._prev = self._quantities(self.radio_tick)
+        obs = self._observe(self.radio_tick)
+        infos = {a: {"map": name, "episode_seed": ep_seed} for a in self.agents}
+        return obs, infos
+
+    def step(self, actions: dict[str, np.ndarray]):
+        if not self.agents:
+            raise ActionError("step() called on a finished episode: call reset() first")
+        cfg = self.config
+        sc = self.current.scenario
+        dt = sc.episode.tick_s
+        act = self._decode(actions)
+        # velocity: per-axis scaling, then cap the horizontal speed
+        vxy, vz = self._vmax()
+        vel = clip_velocity(act[:, :3] * np.array([vxy, vxy, vz]), vxy, vz)
+        vel[~self.alive] = 0.0
+        # power split over the connected slots, strongest first (softmax, sum = epsilon)
+        logits = np.where(self.radio_tick.connected_mask, cfg.logit_scale * act[:, 3:], -np.inf)
+        split = _masked_softmax(logits) * self.current.params.power_budget
+        return self._advance(vel, split, dt)
+
+    def apply(self, vel_enu: np.ndarray, split: np.ndarray):
+        """Step with a velocity (n, 3) m/s and a power split (n, m) given directly (the MAVLink path)."""
+        vel = np.asarray(vel_enu, float).reshape(self.n_uav, 3)
+        if not np.isfinite(vel).all():
+            raise ActionError("velocity setpoints must be finite")
+        vel = clip_velocity(vel, *self._vmax())
+        vel[~self.alive] = 0.0
+        s = np.where(self.radio_tick.connected_mask, np.nan_to_num(np.asarray(split, float)), 0.0)
+        return self._advance(vel, s, self.current.scenario.episode.tick_s)
+
+    def _advance(self, vel: np.ndarray, split: np.ndarray, dt: float):
+        cfg = self.config
+        rw = cfg.reward
+        sc = self.current.scenario
+        dsm = self.current.world.dsm
+        alive0 = self.alive.copy()
+        old = self.pos.copy()
+        self.pos = np.where(alive0[:, None], old + vel * dt, old)
+        self.vel = vel
+        self.split = split
+        # energy of this step for the flying UAVs (computation + communication + flight)
+        p = self.current.params
+        comm_w = 10.0 ** (p.uav_tx_power_dbm / 10.0) / 1000.0 * split.sum(axis=1) + _rx_power_w(self.radio_tick)
+        energy_j = self.energy.step(vel, dt, comm_w, alive0)
+        # world advances
+        self._pds = self._session.step()
+        self.t_s += dt
+        self.tick += 1
+        tick = self.current.radio.step(self.pos, self._pds.xyz, self._pds.mask, split)
+        self.radio_tick = tick
+        cur = self._quantities(tick)
+        prev = self._prev
+        # events
+        z_surface = _max_surface_along(dsm, old, self.pos)
+        crash_bldg = alive0 & (self.pos[:, 2] <= z_surface)
+        x0, y0, x1, y1 = sc.area.bounds
+        out = alive0 & ((self.pos[:, 0] < x0) | (self.pos[:, 0] > x1) | (self.pos[:, 1] < y0) | (self.pos[:, 1] > y1)
+                        | (self.pos[:, 2] < sc.uavs.altitude_min_m) | (self.pos[:, 2] > sc.uavs.altitude_max_m))
+        crash_uav = alive0 & (cur["d_u"] < cfg.uav_collision_m)
+        arrived = alive0 & (cur["d_D"] <= sc.episode.d_end_m) & ~crash_bldg & ~crash_uav
+        battery = alive0 & self.energy.depleted & ~arrived
+        # reward r (paper's seven terms) and the terminal terms
+        energy_kj = energy_j / 1000.0
+        d_safe = cfg.safe_separation_m
+        r = (rw.progress * (prev["d_D"] - cur["d_D"])
+             + rw.height * (prev["h_d"] - cur["h_d"])
+             + rw.sinr * (cur["sinr"] - prev["sinr"])
+             - rw.energy * energy_kj
+             + rw.qos * (cur["qos"] - prev["qos"])
+             + rw.risk * self._risk(cur["d_u"], z_surface)
+             + rw.separation * (np.minimum(cur["d_u"], d_safe) - np.minimum(prev["d_u"], d_safe))
+             + rw.time)
+        r = r + rw.arrival * arrived + rw.crash * (crash_bldg | crash_uav) + rw.battery * battery \
+            + rw.out_of_box * (out & ~crash_bldg & ~crash_uav)
+        done = arrived | crash_bldg | crash_uav | battery | out
+        truncate = self.t_s >= sc.episode.t_end_s - 1e-9
+        # metrics
+        mt = self.metrics
+        mt.qos_sum[alive0] += cur["qos"][alive0]
+        mt.qos_steps[alive0] += 1
+        mt.energy_j[:] = self.energy.ec_j
+        mt.collisions += crash_bldg | crash_uav
+        for i in np.nonzero(done)[0]:
+            mt.outcome[i] = ("arrived" if arrived[i] else "crash_building" if crash_bldg[i] else
+                             "crash_uav" if crash_uav[i] else "battery" if battery[i] else "out_of_box")
+        mt.success |= arrived
+        mt.completion_time_s[arrived] = self.t_s
+        self._prev = cur
+        self.alive = alive0 & ~done
+        obs = self._observe(tick)
+        agents = self.agents
+        r = np.where(alive0, r, 0.0)
+        if cfg.keep_finished:  # terminal flags only when the whole episode ends
+            over = truncate or not self.alive.any()
+            ended = np.array([bool(o) and o != "timeout" for o in mt.outcome])
+            term_v = ended & over
+            trunc_v = ~ended & over
+        else:
+            term_v = done
+            trunc_v = np.full(self.n_uav, truncate) & ~done
+        rewards = {a: float(r[self._index[a]]) for a in agents}
+        terms = {a: bool(term_v[self._index[a]]) for a in agents}
+        truncs = {a: bool(trunc_v[self._index[a]]) for a in agents}
+        infos: dict[str, dict[str, Any]] = {}
+        for a in agents:
+            i = self._index[a]
+            infos[a] = {"reward_secondary": float(cur["qos"][i]), "qos": float(cur["qos"][i]),
+                        "sinr_ub_db": float(tick.sinr_ub_db[i]), "energy_j": float(self.energy.ec_j[i]),
+                        "battery_frac": float(self.energy.soc[i]), "distance_m": float(cur["d_D"][i])}
+            if done[i] or truncate:
+                infos[a]["outcome"] = mt.outcome[i] or "timeout"
+        if truncate:
+            for i in range(self.n_uav):
+                if not mt.outcome[i]:
+                    mt.outcome[i] = "timeout"
+            self.agents = []
+        elif cfg.keep_finished:
+            self.agents = [] if not self.alive.any() else agents
+        else:
+            self.agents = [a for a in agents if not done[self._index[a]]]
+        if not self.agents:
+            summary = mt.summary()
+            for a in agents:
+                infos[a]["episode_metrics"] = summary  # not "episode": SB3/Gymnasium reserve it for {"r", "l", "t"}
+        return obs, rewards, terms, truncs, infos
+
+    def render(self) -> str | None:
+        if self.render_mode != "ansi":
+            return None
+        rows = [f"t={self.t_s:.0f}s map={self.current.scenario.name}"]
+        for i, a in enumerate(self.possible_agents):
+            p = self.pos[i]
+            rows.append(f"{a}: ({p[0]:.0f},{p[1]:.0f},{p[2]:.0f}) d={self._prev['d_D'][i]:.0f}m "
+                        f"SINR={self.radio_tick.sinr_ub_db[i]:.1f}dB QoS={self._prev['qos'][i]:.2f} "
+                        f"{'alive' if self.alive[i] else self.metrics.outcome[i]}")
+        return "\n".join(rows)
+
+    def close(self) -> None:
+        if self._session is not None:
+            self._session.close()
+            self._session = None
+            self._session_map = None
+
+    # ---- features and entity sets -----------------------------------------------------------------
+
+    def set_features(self, features: np.ndarray) -> None:
+        """Fill the F_env slots (n_uav, feature_dim) used by the next observations."""
+        f = np.asarray(features, np.float32).reshape(self.n_uav, self.config.feature_dim)
+        self._features[:] = f
+
+    def entities(self) -> dict[str, dict[str, np.ndarray]]:
+        """The entity sets feature models read (copies, local metres):
+
+        - ``uav``: ``xyz`` (n_uav, 3), ``vel`` (n_uav, 3), ``dest`` (n_uav, 3), ``battery_frac``, ``alive``;
+        - ``bs``: ``xyz`` (n_ant, 3), ``azimuth_deg`` (n_ant,), ``site`` (n_ant,);
+        - ``gd``: ``xyz`` (n_gd, 3), ``service`` (n_gd,);
+        - ``pd``: ``xyz`` (max_pd, 3), ``mask`` (max_pd,), ``service`` (max_pd,);
+        - ``area``: ``bounds`` (4,) x_min, y_min, x_max, y_max and ``altitude`` (2,).
+        """
+        ms = self.current
+        sites = ms.world.sites
+        n_gd = len(ms.gd_xyz)
+        types = ms.radio.services.types
+        sc = ms.scenario
+        return {
+            "uav": {"xyz": self.pos.copy(), "vel": self.vel.copy(), "dest": self.dest.copy(),
+                    "battery_frac": self.energy.soc.copy(), "alive": self.alive.copy()},
+            "bs": {"xyz": sites.antenna_xyz_m, "azimuth_deg": sites.antenna_azimuth_deg, "site": sites.antenna_site},
+            "gd": {"xyz": ms.gd_xyz.copy(), "service": types[:n_gd].copy()},
+            "pd": {"xyz": self._pds.xyz.copy(), "mask": self._pds.mask.copy(), "service": types[n_gd:].copy()},
+            "area": {"bounds": np.array(sc.area.bounds), "altitude": np.array([sc.uavs.altitude_min_m,
+                                                                                 sc.uavs.altitude_max_m])},
+        }
+
+    # ---- internals --------------------------------------------------------------------------------
+
+    def _map(self, name: str) -> _MapState:
+        if name not in self._maps:
+            sc = load_scenario(resolve_scenario(name))
+            world = load_world(sc)
+            gd = place_ground_devices(world, np.random.default_rng(sc.seed))
+            params = _radio_params(sc, self.config.radio)
+            try:
+                utype = uav_type(sc.uavs.type)
+            except ValueError as exc:
+                raise ScenarioError(str(exc), file=sc.path, field="uavs.type") from None
+            radio = RadioModel(world.dsm, world.sites.antenna_xyz_m, world.sites.antenna_azimuth_deg, gd,
+                               sc.sumo.pd_max, params, downtilt_deg=world.sites.downtilt_deg,
+                               region_m=sc.area.bounds, rng=np.random.default_rng(sc.seed))
+            self._maps[name] = _MapState(sc, world, gd, radio, params, utype)
+        return self._maps[name]
+
+    def _vmax(self) -> tuple[float, float]:
+        t = self.current.uav
+        return (self.config.v_xy_mps or t.v_max_h, self.config.v_z_mps or t.v_max_z)
+
+    def _decode(self, actions: dict[str, np.ndarray]) -> np.ndarray:
+        act = np.zeros((self.n_uav, 3 + self.m))
+        for a, v in actions.items():
+            if a not in self._index:
+                raise ActionError(f"unknown agent {a!r} (agents: {', '.join(self.possible_agents)})")
+            arr = np.asarray(v, dtype=np.float64).reshape(-1)
+            if arr.shape != (3 + self.m,):
+                raise ActionError(f"action of {a}: expected shape ({3 + self.m},), got {np.shape(v)}")
+            if not np.isfinite(arr).all():
+                raise ActionError(f"action of {a} contains NaN or inf: {arr.tolist()}")
+            act[self._index[a]] = arr
+        return np.clip(act, -1.0, 1.0)
+
+    def _quantities(self, tick: RadioTick) -> dict[str, np.ndarray]:
+        d = self.dest - self.pos
+        d_D = np.linalg.norm(d, axis=1)
+        h_d = np.abs(d[:, 2])
+        sinr = np.clip(tick.sinr_ub_db, -self.config.sinr_clip_db, self.config.sinr_clip_db)
+        diff = self.pos[:, None, :] - self.pos[None, :, :]
+        dist = np.linalg.norm(diff, axis=2)
+        others = self.alive[None, :] & ~np.eye(self.n_uav, dtype=bool)
+        dist = np.where(others, dist, np.inf)
+        j = np.argmin(dist, axis=1)
+        d_u = dist[np.arange(self.n_uav), j]
+        return {"d_D": d_D, "h_d": h_d, "sinr": sinr, "qos": tick.qos_total.copy(), "d_u": d_u, "closest": j}
+
+    def _risk(self, d_u: np.ndarray, z_surface: np.ndarray) -> np.ndarray:
+        """Collision-risk penalty P in [0, 1]: the larger of the UAV-UAV and UAV-building proximities."""
+        cfg = self.config
+        p_uav = np.clip(1.0 - (d_u - cfg.uav_collision_m) / (cfg.safe_separation_m - cfg.uav_collision_m), 0.0, 1.0)
+        clearance = self.pos[:, 2] - np.nan_to_num(z_surface, nan=-np.inf)
+        p_bld = np.clip(1.0 - clearance / cfg.building_clearance_m, 0.0, 1.0)
+        return np.where(self.alive, np.maximum(p_uav, p_bld), 0.0)
+
+    def _observe(self, tick: RadioTick) -> dict[str, np.ndarray]:
+        sc = self.current.scenario
+        x0, y0, x1, y1 = sc.area.bounds
+        centre = np.array([(x0 + x1) / 2, (y0 + y1) / 2, 0.0])
+        half = np.array([(x1 - x0) / 2, (y1 - y0) / 2, sc.uavs.altitude_max_m])
+        scale = max(x1 - x0, y1 - y0)
+        q = self._prev
+        n, m = self.n_uav, self.m
+        L = self.obs_layout
+        obs = np.zeros((n, self.obs_dim), np.float32)
+        obs[:, L["position"]] = (self.pos - centre) / half
+        obs[:, L["destination"]] = (self.dest - centre) / half
+        obs[:, L["distance"]] = (q["d_D"] / scale)[:, None]
+        j = q["closest"]
+        has = np.isfinite(q["d_u"])
+        rel = np.where(has[:, None], self.pos[j] - self.pos, 0.0)
+        obs[:, L["closest_uav"]] = rel / scale
+        obs[:, L["closest_distance"]] = np.where(has, np.minimum(q["d_u"], scale) / scale, 1.0)[:, None]
+        obs[:, L["sinr_ub"]] = (q["sinr"] / 20.0)[:, None]
+        ms = self.current
+        dev_xyz = np.concatenate([ms.gd_xyz, self._pds.xyz])
+        cm = tick.connected_mask
+        col = np.where(cm, tick.connected, 0)
+        drel = np.where(cm[..., None], dev_xyz[col] - self.pos[:, None, :], 0.0) / scale
+        pl = np.where(cm, (np.nan_to_num(tick.link_pathloss_db) - 100.0) / 50.0, 0.0)
+        dev = np.concatenate([drel, pl[..., None], cm[..., None].astype(np.float64)], axis=2)
+        obs[:, L["devices"]] = dev.reshape(n, 5 * m)
+        obs[:, L["features"]] = self._features
+        np.clip(obs, -OBS_CLIP, OBS_CLIP, out=obs)
+        obs[~self.alive] = 0.0  # finished UAVs (seen only with keep_finished, or on their last step)
+        return {a: obs[self._index[a]].copy() for a in self.agents}
+
+
+def _masked_softmax(logits: np.ndarray) -> np.ndarray:
+    """Row-wise softmax over finite entries; all-masked rows give zeros."""
+    finite = np.isfinite(logits)
+    mx = np.max(np.where(finite, logits, -np.inf), axis=1, keepdims=True)
+    mx = np.where(np.isfinite(mx), mx, 0.0)
+    e = np.where(finite, np.exp(np.where(finite, logits, 0.0) - mx), 0.0)
+    s = e.sum(axis=1, keepdims=True)
+    return np.divide(e, s, out=np.zeros_like(e), where=s > 0)
+
+
+def _rx_power_w(tick: RadioTick) -> np.ndarray:
+    """Pw_ur: the power received at each UAV from its connected devices (W), for the communication energy."""
+    rx = np.where(tick.connected_mask,
+                  np.take_along_axis(tick.dev_rx_dbm, np.where(tick.connected_mask, tick.connected, 0), axis=1),
+                  -np.inf)
+    return (10.0 ** (rx / 10.0) / 1000.0).sum(axis=1)
+
+
+def _max_surface_along(dsm, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The effective surface under each straight move a -> b (n, 3), sampled at the DSM pitch: ``b_z`` minus
+    the smallest clearance along the move, so ``b_z <= result`` iff some sample touches the DSM."""
+    d = np.hypot(b[:, 0] - a[:, 0], b[:, 1] - a[:, 1])
+    k = np.maximum(1, np.ceil(d / dsm.res_m).astype(np.int64))
+    idx = np.repeat(np.arange(len(a)), k + 1)
+    t = np.concatenate([np.linspace(0.0, 1.0, int(n) + 1) for n in k])
+    p = a[idx] + (b[idx] - a[idx]) * t[:, None]
+    zs = dsm.surface_at(p[:, 0], p[:, 1])
+    margin = zs - p[:, 2]
+    worst = np.full(len(a), -np.inf)
+    np.fmax.at(worst, idx, margin)  # off-map samples (NaN) are ignored: leaving the box is its own event
+    return b[:, 2] + worst  # z_b <= this  <=>  some sample is at or below the surface
+
+
+def parallel_env(**kwargs: Any) -> UrbanEnv:
+    """PettingZoo-style factory: ``parallel_env()`` is the default map ``city-0``."""
+    return UrbanEnv(**kwargs)
+
+
+def env_config_dict(cfg: UrbanConfig) -> dict[str, Any]:
+    """The config as plain data (for logs and checkpoints)."""
+    return asdict(cfg)
+
+
+__all__ = ["ActionError", "EpisodeMetrics", "RewardWeights", "UrbanConfig", "UrbanEnv", "parallel_env"]

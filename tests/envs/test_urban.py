@@ -1,0 +1,192 @@
+"""The urban MDP: PettingZoo API, determinism, physics sanity, action validation, an SB3 agent on it."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import data_equivalence
+
+from cosim.envs.urban import ActionError, UrbanConfig, UrbanEnv, parallel_env
+from cosim.uav.energy import flight_power_w
+from tests.conftest import write_tiny_scenario
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    return write_tiny_scenario(tmp_path_factory.mktemp("urban") / "tiny")
+
+
+@pytest.fixture()
+def env(tiny):
+    e = UrbanEnv(str(tiny))
+    yield e
+    e.close()
+
+
+def test_pettingzoo_parallel_api(env):
+    from pettingzoo.test import parallel_api_test
+
+    parallel_api_test(env, num_cycles=60)
+
+
+def test_spaces_are_cached_and_well_formed(env):
+    a = env.possible_agents[0]
+    assert env.observation_space(a) is env.observation_space(a) is env.observation_space(env.possible_agents[1])
+    act = env.action_space(a)
+    assert act.dtype == np.float32 and np.all(act.low == -1) and np.all(act.high == 1)
+    assert act.shape == (3 + env.m,)
+    obs, _ = env.reset(seed=1)
+    for agent, o in obs.items():
+        assert env.observation_space(agent).contains(o)
+    assert env.obs_layout["devices"].stop - env.obs_layout["devices"].start == 5 * env.m
+    assert env.render_mode is None
+
+
+def test_default_factory_uses_city_0():
+    e = parallel_env()
+    try:
+        assert e.current.scenario.name == "city-0" and len(e.possible_agents) == 4
+    finally:
+        e.close()
+
+
+def _rollout(env, seed, steps=40):
+    obs, _ = env.reset(seed=seed)
+    rng = np.random.default_rng(123)
+    out = [obs]
+    for _ in range(steps):
+        if not env.agents:
+            break
+        acts = {a: rng.uniform(-0.3, 0.3, env.action_space(a).shape).astype(np.float32) for a in env.agents}
+        out.append(env.step(acts))
+    return out
+
+
+def test_seeded_reset_and_actions_reproduce(env):
+    a = _rollout(env, 7)
+    b = _rollout(env, 7)
+    assert data_equivalence(a, b)
+    c = _rollout(env, 8)
+    assert not data_equivalence(a, c)  # another seed, other pedestrians / service types
+
+
+def _towards(env, i):
+    """The action that flies UAV i straight at its destination (capped by the limits)."""
+    vxy, vz = env._vmax()
+    d = env.dest[i] - env.pos[i]
+    a = np.zeros(3 + env.m, np.float32)
+    a[:3] = np.clip(d / np.array([vxy, vxy, vz]), -1, 1)
+    return a
+
+
+def test_straight_flight_arrives_with_bonus_and_energy(env):
+    env.reset(seed=3)
+    p0 = env.pos.copy()
+    hold = np.zeros(3 + env.m, np.float32)
+    vels, rewards, info = [], [], {}
+    for _ in range(200):
+        acts = {"uav_0": _towards(env, 0), "uav_1": hold}
+        acts = {k: v for k, v in acts.items() if k in env.agents}
+        before = env.pos[0].copy()
+        obs, r, term, trunc, info = env.step(acts)
+        vels.append(env.pos[0] - before)
+        rewards.append(r["uav_0"])
+        if term.get("uav_0"):
+            break
+    assert info["uav_0"]["outcome"] == "arrived"
+    assert "uav_0" not in env.agents and "uav_1" in env.agents
+    assert rewards[-1] > env.config.reward.arrival - 20  # the arrival bonus dominates the last step
+    assert np.linalg.norm(env.pos[0] - env.dest[0]) <= env.current.scenario.episode.d_end_m
+    # the battery dropped by exactly the energy model's amount: flight + computation + communication
+    v = np.array(vels)  # dt = 1 s
+    fly = flight_power_w(v, env.current.uav).sum()
+    assert env.energy.ec_fly[0] == pytest.approx(fly, rel=1e-12)
+    assert env.energy.ec_cmp[0] == pytest.approx(env.current.uav.compute_power_w * len(v))
+    assert info["uav_0"]["battery_frac"] == pytest.approx(1 - env.energy.ec_j[0] / env.current.uav.battery_j)
+    assert env.metrics.success[0] and env.metrics.completion_time_s[0] == len(v)
+    assert np.linalg.norm(p0[0, :2] - env.dest[0, :2]) / 20.0 <= len(v)  # no faster than v_max
+
+
+def test_flying_into_a_building_crashes(env):
+    env.reset(seed=4)
+    # UAV 1 starts at (190, 10, 40); the 35 m block covers x 130..170, y 120..180: fly there and descend
+    target = np.array([150.0, 150.0, 30.0])
+    for _ in range(100):
+        vxy, vz = env._vmax()
+        a = np.zeros(3 + env.m, np.float32)
+        a[:3] = np.clip((target - env.pos[1]) / np.array([vxy, vxy, vz]), -1, 1)
+        acts = {k: v for k, v in {"uav_0": np.zeros_like(a), "uav_1": a}.items() if k in env.agents}
+        _, r, term, _, info = env.step(acts)
+        if term.get("uav_1"):
+            break
+    assert info["uav_1"]["outcome"] == "crash_building"
+    assert r["uav_1"] < env.config.reward.crash + 50
+    assert env.metrics.collisions[1] == 1
+
+
+def test_out_of_range_actions_are_clipped_and_nan_rejected(env):
+    env.reset(seed=5)
+    big = np.full(3 + env.m, 5.0, np.float32)
+    env.step({"uav_0": big, "uav_1": np.zeros_like(big)})
+    p_big = env.pos.copy()
+    env.reset(seed=5)
+    env.step({"uav_0": np.ones_like(big), "uav_1": np.zeros_like(big)})
+    np.testing.assert_array_equal(env.pos, p_big)
+    with pytest.raises(ActionError, match="uav_0 contains NaN"):
+        env.step({"uav_0": np.full_like(big, np.nan)})
+    with pytest.raises(ActionError, match="expected shape"):
+        env.step({"uav_0": np.zeros(2)})
+    with pytest.raises(ActionError, match="unknown agent 'uav_9'"):
+        env.step({"uav_9": big})
+
+
+def test_power_split_sums_to_epsilon_over_connected(env):
+    env.reset(seed=6)
+    a = np.zeros(3 + env.m, np.float32)
+    a[3:] = np.linspace(-1, 1, env.m)
+    env.step({"uav_0": a, "uav_1": a})
+    cm = env.radio_tick.connected_mask
+    s = env.split
+    assert np.all(s[~cm] == 0)
+    np.testing.assert_allclose(s.sum(axis=1)[cm.any(axis=1)], env.current.params.power_budget)
+
+
+def test_secondary_reward_and_entities(env):
+    obs, _ = env.reset(seed=2)
+    _, r, _, _, info = env.step({a: np.zeros(3 + env.m, np.float32) for a in env.agents})
+    for a in info:
+        assert info[a]["reward_secondary"] == pytest.approx(info[a]["qos"]) and info[a]["qos"] >= 0
+    ent = env.entities()
+    assert ent["uav"]["xyz"].shape == (2, 3) and ent["bs"]["xyz"].shape == (9, 3)
+    assert ent["gd"]["xyz"].shape == (10, 3) and ent["pd"]["mask"].shape == (20,)
+
+
+def test_features_slot_is_filled(tiny):
+    e = UrbanEnv(str(tiny), config=UrbanConfig(feature_dim=4))
+    try:
+        e.reset(seed=0)
+        e.set_features(np.arange(8, dtype=np.float32).reshape(2, 4))
+        obs, *_ = e.step({a: np.zeros(3 + e.m, np.float32) for a in e.agents})
+        np.testing.assert_array_equal(obs["uav_1"][e.obs_layout["features"]], [4, 5, 6, 7])
+    finally:
+        e.close()
+
+
+def test_sb3_sac_through_supersuit(tiny):
+    """The ecosystem can use the env: SB3 SAC through SuperSuit's PettingZoo -> VecEnv wrappers."""
+    ss = pytest.importorskip("supersuit")
+    sb3 = pytest.importorskip("stable_baselines3")
+    import torch
+
+    torch.set_num_threads(1)
+    # SuperSuit's vector envs need a fixed agent set: keep finished UAVs as zero-observation agents
+    # (its own black_death_v3 ends an episode only when every agent is terminated AND truncated)
+    env = UrbanEnv(str(tiny), config=UrbanConfig(keep_finished=True))
+    venv = ss.pettingzoo_env_to_vec_env_v1(env)
+    venv = ss.concat_vec_envs_v1(venv, 1, num_cpus=0, base_class="stable_baselines3")
+    model = sb3.SAC("MlpPolicy", venv, learning_starts=50, batch_size=32, buffer_size=2000, verbose=0,
+                    policy_kwargs={"net_arch": [32, 32]})
+    model.learn(total_timesteps=300)
+    assert model.num_timesteps >= 300
+    assert model.replay_buffer.size() > 0 and np.isfinite(model.replay_buffer.rewards[:10]).all()
+    venv.close()
