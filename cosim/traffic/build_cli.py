@@ -214,7 +214,7 @@ def register(scenario_subparsers: argparse._SubParsersAction) -> None:
     _data_args(n)
     n.set_defaults(func=cmd_net)
 
-    a = sub.add_parser("bundled", aliases=["all-bundled"], help="regenerate the bundled maps city-0..city-9",
+    a = sub.add_parser("bundled", help="regenerate the bundled maps city-0..city-9",
                        description="Rebuild the bundled maps (sumo_scenarios/city-*, opencellid_data/city-*.csv) "
                                    "from their fixed seeds, or --check that they reproduce.")
     a.add_argument("--only", default=None, metavar="NAMES", help="comma-separated subset, e.g. city-0,city-3")
