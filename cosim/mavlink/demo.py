@@ -14,6 +14,7 @@ import argparse
 import contextlib
 import json
 import math
+import select
 import sys
 import threading
 import time
@@ -25,7 +26,7 @@ from cosim.errors import CosimError
 from cosim.mavlink.fleet import Fleet, FleetCommands
 from cosim.mavlink.policy import PolicyLink
 from cosim.mavlink.signing import Signing
-from cosim.mavlink.transport import DEFAULT_ENDPOINTS
+from cosim.mavlink.transport import DEFAULT_ENDPOINTS, UdpTransport
 from cosim.world.geo import GeoFrame
 
 PolicyFn = Callable[[float, np.ndarray], np.ndarray]
@@ -91,12 +92,19 @@ class KinematicSim:
 
     def run(self, duration_s: float, stop: threading.Event | None = None) -> None:
         """Real-time: one step per dt of wall time, serving the links in between."""
+        socks = [tr.sock for tr in self.fleet.transports.values() if isinstance(tr, UdpTransport)]
         t_end = time.monotonic() + duration_s
         next_t = time.monotonic()
         while time.monotonic() < t_end and not (stop is not None and stop.is_set()):
             self.step()
             next_t += self.dt
-            self.fleet.wait(max(0.0, next_t - time.monotonic()))
+            while (left := next_t - time.monotonic()) > 0:  # serve the links until the next step
+                if socks:
+                    select.select(socks, [], [], min(left, 0.01))
+                else:
+                    time.sleep(left)
+                with self.lock:
+                    self.fleet.poll()
 
     def start(self, duration_s: float) -> tuple[threading.Thread, threading.Event]:
         stop = threading.Event()

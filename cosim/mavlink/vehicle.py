@@ -13,7 +13,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from enum import StrEnum
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
@@ -48,8 +48,7 @@ class Control(StrEnum):
     DISARMED = "disarmed"  # motors off: zero velocity
 
 
-@dataclass(frozen=True)
-class Source:
+class Source(NamedTuple):
     """A sender of MAVLink: the link it came in on and its (sysid, compid)."""
 
     transport: str
@@ -179,10 +178,13 @@ class Vehicle:
         self._default_rates: dict[str, dict[str, float]] = {}
         self.events: list[tuple[int, str]] = []  # STATUSTEXT to broadcast
         self.setpoints_ignored = 0
+        self.params = [float(p.default) for p in px4.PARAMS]
+        self.params[px4.PARAM_INDEX["MAV_SYS_ID"]] = float(self.sysid)
         self.reset()
 
     # ----------------------------------------------------------------- state
     def reset(self) -> None:
+        """Flight state back to disarmed HOLD; parameters and message intervals persist (as over a reboot)."""
         self.armed = False
         self.mode = Mode.HOLD
         self.owner: Source | None = None
@@ -194,10 +196,6 @@ class Vehicle:
         self.power_split = np.zeros(self.state.n_power)
         self.power_split_source: Source | None = None
         self._split_pending: tuple[int, np.ndarray, np.ndarray] | None = None
-        self.params = [float(p.default) for p in px4.PARAMS]
-        self.params[px4.PARAM_INDEX["MAV_SYS_ID"]] = float(self.sysid)
-        for name, rates in self._default_rates.items():
-            self.add_link(name, rates, 0.0)
 
     def snapshot(self) -> tuple:
         """Everything inbound MAVLink can change (for tests: equal snapshots = no state change)."""
@@ -450,7 +448,7 @@ class Vehicle:
         if total != self.state.n_power or (len(payload) - 6) % 4 or k == 0 or first + k > total:
             return False
         vals = np.frombuffer(payload, dtype="<f4", count=k, offset=6).astype(float)
-        if not np.all(np.isfinite(vals)):
+        if not np.isfinite(vals).all():
             return False
         if first == 0 or self._split_pending is None or self._split_pending[0] != t_ms:
             self._split_pending = (t_ms, np.zeros(total), np.zeros(total, dtype=bool))

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import json
 import math
 import socket
 import struct
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -315,9 +318,23 @@ def test_truncated_datagram_does_not_swallow_the_next(fleet: Fleet, gcs: Client)
 
 def test_reset_starts_a_new_episode(fleet: Fleet, gcs: Client) -> None:
     assert gcs.command(1, ARM, 1.0) == ACC
+    gcs.exchange(mavlink2.MAVLink_param_set_message(1, 1, b"MIS_TAKEOFF_ALT", 7.0, 9))
+    assert gcs.command(1, 511, 33, 1_000_000) == ACC
     fleet.reset(HOME3 + 1.0)
     assert not fleet.commands().armed.any() and fleet.t_sim_s == 0.0
     assert np.allclose(fleet.state.home, HOME3 + 1.0)
+    v = fleet.vehicles[0]
+    assert v.param("MIS_TAKEOFF_ALT") == 7.0 and v.streams["gcs"]["GLOBAL_POSITION_INT"][0] == 1.0  # kept
+
+
+def test_demo_server_runs_and_reports_bad_endpoints() -> None:
+    cmd = [sys.executable, "-m", "cosim.mavlink.demo", "--uavs", "2", "--duration", "1", "--policy", "circle"]
+    ok = subprocess.run(cmd + ["--endpoint", "gcs=udpin:127.0.0.1:0"], capture_output=True, text=True, timeout=30)
+    assert ok.returncode == 0, ok.stderr
+    lines = [json.loads(x) for x in ok.stdout.splitlines()]
+    assert lines[0]["ready"] and lines[0]["sysids"] == [1, 2] and lines[-1]["stats"]["policy"]["rx_frames"] > 50
+    bad = subprocess.run(cmd + ["--endpoint", "gcs=udp:nowhere"], capture_output=True, text=True, timeout=30)
+    assert bad.returncode == 2 and "mavlink.endpoints" in bad.stderr
 
 
 def test_endpoint_strings() -> None:
