@@ -97,6 +97,26 @@ class Command:
         return cls(int(m.command), m.param1, m.param2, m.param3, m.param4, lat, lon, m.z, rel)
 
 
+class ProtocolVersionMessage(mavlink2.MAVLink_message):
+    """PROTOCOL_VERSION (id 300; not in pymavlink's common dialect): MAVLink 2 supported, hashes unknown.
+
+    QGC asks for it (MAV_CMD_REQUEST_PROTOCOL_VERSION) and falls back to MAVLink 1 when it is refused.
+    """
+
+    id = 300
+    msgname = "PROTOCOL_VERSION"
+    crc_extra = 217  # MAVLINK_MSG_ID_PROTOCOL_VERSION_CRC
+
+    def __init__(self) -> None:
+        super().__init__(300, "PROTOCOL_VERSION")
+        self._fieldnames = ["version", "min_version", "max_version", "spec_version_hash", "library_version_hash"]
+        self.version, self.min_version, self.max_version = 200, 100, 200
+
+    def pack(self, mav: Any, force_mavlink1: bool = False) -> bytes:
+        payload = struct.pack("<HHH8s8s", self.version, self.min_version, self.max_version, bytes(8), bytes(8))
+        return self._pack(mav, self.crc_extra, payload, force_mavlink1=force_mavlink1)
+
+
 class FleetState:
     """The env's latest state of all UAVs (ENU, metres), shared by the vehicles; lat/lon computed lazily."""
 
@@ -494,10 +514,14 @@ class Vehicle:
             return ACCEPTED, [mavlink2.MAVLink_message_interval_message(int(cmd.p1), us)]
         if c == mavlink2.MAV_CMD_REQUEST_MESSAGE:
             name = px4.MSG_NAME.get(int(cmd.p1)) if math.isfinite(cmd.p1) else None
+            if math.isfinite(cmd.p1) and int(cmd.p1) == ProtocolVersionMessage.id:
+                return ACCEPTED, [ProtocolVersionMessage()]
             msg = self.build(name) if name in px4.REQUESTABLE else None
             return (ACCEPTED, [msg]) if msg is not None else (UNSUPPORTED, [])
         if c == mavlink2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             return ACCEPTED, [self.build("AUTOPILOT_VERSION")]
+        if c == mavlink2.MAV_CMD_REQUEST_PROTOCOL_VERSION:
+            return ACCEPTED, [ProtocolVersionMessage()]
         if c == mavlink2.MAV_CMD_GET_HOME_POSITION:
             return ACCEPTED, [self.build("HOME_POSITION")]
         return UNSUPPORTED, []

@@ -290,6 +290,25 @@ def test_message_intervals_and_requests(fleet: Fleet, gcs: Client, clock: Clock)
     assert av[0].capabilities & mavlink2.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
 
 
+def test_protocol_version_is_answered(fleet: Fleet, gcs: Client) -> None:
+    gcs.send(mavlink2.MAVLink_command_long_message(2, 1, 519, 0, 0, 0, 0, 0, 0, 0, 0))
+    fleet.poll()
+    raw = None
+    for _ in range(50):
+        try:
+            data, _ = gcs.sock.recvfrom(65535)
+        except BlockingIOError:
+            break
+        if data[0] == 0xFD and data[7] | data[8] << 8 | data[9] << 16 == 300:
+            raw = data
+    assert raw is not None and raw[5] == 2  # from sysid 2
+    crc = mavlink2.x25crc(raw[1:-2])
+    crc.accumulate(bytes([217]))
+    assert crc.crc == int.from_bytes(raw[-2:], "little")
+    version, lo, hi = struct.unpack("<HHH", raw[10:-2].ljust(22, b"\0")[:6])  # MAVLink 2 trims trailing zeros
+    assert (version, lo, hi) == (200, 100, 200)
+
+
 def test_timesync_and_ping(fleet: Fleet, gcs: Client) -> None:
     got = gcs.exchange(mavlink2.MAVLink_timesync_message(0, 123456))
     ts = types(got, "TIMESYNC")
