@@ -23,7 +23,6 @@ import os
 import tempfile
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
-from itertools import chain
 from pathlib import Path
 from typing import Any
 
@@ -42,7 +41,7 @@ MODELS = ("striping", "nonInteracting")
 _owner: PedestrianSession | None = None  # the session holding libsumo in this process
 _owner_pid = 0
 _labels = itertools.count()
-_chain = chain.from_iterable
+_chain = itertools.chain.from_iterable
 _net_cache: dict[tuple[str, int, int], PedestrianNetwork] = {}
 
 
@@ -59,7 +58,8 @@ class PDState:
     ``mask``: (max,) bool, slot occupied; ``fresh``: (max,) bool, slot taken by a new person this
     tick; ``ids``: slot -> SUMO person id or None; ``t_s``: SUMO time after the step; ``tick``:
     steps since the reset (0 = the state returned by ``reset``); ``n_active``: persons walking in
-    SUMO (``len(getIDList())``); ``n_overflow``: persons without a slot (only with ``demand="routes"``)."""
+    SUMO (``len(getIDList())``); ``n_overflow``: persons without a slot (only with ``demand="routes"``);
+    ``seed``: the episode's seed."""
 
     xyz: np.ndarray
     mask: np.ndarray
