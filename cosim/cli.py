@@ -127,12 +127,11 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("path", nargs="?", default=None, metavar="NAME|PATH",
                    help="scenario name or path (default: city-0)")
     c.set_defaults(func=cmd_scenario_check)
-    try:
-        from cosim.traffic import build_cli
-    except ImportError:
-        build_cli = None
-    if build_cli is not None:
-        build_cli.register(ssub)
+    from cosim.record import cli as record_cli
+    from cosim.traffic import build_cli
+
+    build_cli.register(ssub)
+    record_cli.register(sub)
     return parser
 
 

@@ -528,15 +528,13 @@ def _max_surface_along(dsm, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """The effective surface under each straight move a -> b (n, 3), sampled at the DSM pitch: ``b_z`` minus
     the smallest clearance along the move, so ``b_z <= result`` iff some sample touches the DSM."""
     d = np.hypot(b[:, 0] - a[:, 0], b[:, 1] - a[:, 1])
-    k = np.maximum(1, np.ceil(d / dsm.res_m).astype(np.int64))
-    idx = np.repeat(np.arange(len(a)), k + 1)
-    t = np.concatenate([np.linspace(0.0, 1.0, int(n) + 1) for n in k])
-    p = a[idx] + (b[idx] - a[idx]) * t[:, None]
-    zs = dsm.surface_at(p[:, 0], p[:, 1])
-    margin = zs - p[:, 2]
-    worst = np.full(len(a), -np.inf)
-    np.fmax.at(worst, idx, margin)  # off-map samples (NaN) are ignored: leaving the box is its own event
-    return b[:, 2] + worst  # z_b <= this  <=>  some sample is at or below the surface
+    k = max(1, int(np.ceil(d.max() / dsm.res_m)))
+    t = np.linspace(0.0, 1.0, k + 1)
+    p = a[:, None, :] + (b - a)[:, None, :] * t[None, :, None]  # (n, k + 1, 3)
+    margin = dsm.surface_at(p[..., 0], p[..., 1]) - p[..., 2]
+    # off-map samples (NaN) are ignored: leaving the box is its own event
+    worst = np.fmax.reduce(margin, axis=1, initial=-np.inf)
+    return b[:, 2] + worst
 
 
 def parallel_env(**kwargs: Any) -> UrbanEnv:
