@@ -72,6 +72,15 @@ def _dirichlet_sq(psi: np.ndarray, n: int) -> np.ndarray:
     return out
 
 
+def _dirichlet_fast(half_psi: np.ndarray, n: int) -> np.ndarray:
+    """(sin(n h) / sin(h))^2 for h = psi / 2, n^2 at h = 0 (mod pi)."""
+    s = np.sin(half_psi)
+    small = np.abs(s) < 1e-9
+    r = np.sin(n * half_psi) / np.where(small, 1.0, s)
+    r = np.where(small, float(n), r)
+    return r * r
+
+
 def upa_array_factor(theta_deg: np.ndarray, phi_deg: np.ndarray, rows: int = 8, cols: int = 8,
                      d_v: float = 0.5, d_h: float = 0.5, etilt_deg: float | None = None) -> np.ndarray:
     """Normalised power array factor |w^H a|^2 of an M x N panel (local angles), in [0, M N].
@@ -177,3 +186,23 @@ class SectorAntennas:
         """Gain (dBi) of every antenna towards every point, (n_pt, n_ant)."""
         theta, phi, _ = self.local_angles(points_m)
         return self.gain_from_local(theta, phi)
+
+    def gain_and_distance(self, points_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(gain dBi, d3d m), each (n_pt, n_ant): the same numbers as :meth:`gain_dbi`, computed from
+        the local direction cosines (sin(theta) sin(phi) = y', cos(theta) = z') with fewer trig calls."""
+        p = np.asarray(points_m, float).reshape(-1, 3)
+        v = p[:, None, :] - self.xyz_m[None, :, :]
+        loc = np.einsum("akj,paj->kpa", self._rot, v)  # (3, n_pt, n_ant)
+        d = np.sqrt(loc[0] * loc[0] + loc[1] * loc[1] + loc[2] * loc[2])
+        inv = 1.0 / np.maximum(d, 1e-12)
+        x, y, z = loc[0] * inv, loc[1] * inv, loc[2] * inv
+        z = np.where(d > 0, z, 1.0)
+        theta = np.arccos(np.minimum(np.maximum(z, -1.0), 1.0)) * (180.0 / np.pi) - 90.0
+        phi = np.arctan2(y, x) * (180.0 / np.pi)
+        c = 12.0 / THETA_3DB_DEG**2
+        att = np.minimum(np.minimum(c * theta * theta, SLA_V_DB) + np.minimum(c * phi * phi, A_MAX_DB), A_MAX_DB)
+        pn = self.panel
+        cos_s = 0.0 if pn.etilt_deg is None else np.cos(np.radians(pn.etilt_deg))
+        af = _dirichlet_fast(np.pi * pn.d_v * (z - cos_s), pn.rows) * _dirichlet_fast(np.pi * pn.d_h * y, pn.cols)
+        af *= 1.0 / (pn.rows * pn.cols)
+        return ELEMENT_GAIN_DBI - att + np.maximum(10.0 * np.log10(np.maximum(af, 1e-300)), -200.0), d

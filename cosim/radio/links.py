@@ -50,21 +50,14 @@ def associate(rx_dbm: np.ndarray, active: np.ndarray, m: int) -> tuple[np.ndarra
     """
     rx = np.where(np.asarray(active, bool)[None, :], rx_dbm, -np.inf)
     n_uav, n_dev = rx.shape
-    k = min(m, n_dev)
-    if k == 0:
+    if n_dev == 0:
         return np.full((n_uav, m), -1), np.zeros((n_uav, m), bool)
-    if k < n_dev:
-        part = np.argpartition(-rx, k - 1, axis=1)[:, :k]
-    else:
-        part = np.broadcast_to(np.arange(n_dev), (n_uav, n_dev))
-    vals = np.take_along_axis(rx, part, axis=1)
-    order = np.argsort(-vals, axis=1, kind="stable")
-    idx = np.take_along_axis(part, order, axis=1)
-    mask = np.isfinite(np.take_along_axis(vals, order, axis=1))
-    idx = np.where(mask, idx, -1)
-    if k < m:
-        idx = np.concatenate([idx, np.full((n_uav, m - k), -1)], axis=1)
-        mask = np.concatenate([mask, np.zeros((n_uav, m - k), bool)], axis=1)
+    order = np.argsort(-rx, axis=1, kind="stable")[:, :m]
+    mask = np.isfinite(rx[np.arange(n_uav)[:, None], order])
+    idx = np.where(mask, order, -1)
+    if idx.shape[1] < m:
+        idx = np.concatenate([idx, np.full((n_uav, m - idx.shape[1]), -1)], axis=1)
+        mask = np.concatenate([mask, np.zeros((n_uav, m - mask.shape[1]), bool)], axis=1)
     return idx, mask
 
 

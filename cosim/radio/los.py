@@ -5,8 +5,9 @@ above the segment's height there. The cells holding the two endpoints are not te
 on its roof, a device under a canopy), cells off the grid are open, vertical segments are LoS.
 
 - :func:`los_reference`: samples every ``step_m`` (0.25 m) along the segment; the truth for tests.
-- :func:`los_march`: exact cell traversal (supercover), vectorised as one ragged gather over all
-  segments; each crossed cell is tested against the lowest line height over its column.
+- :class:`SegmentMarcher`: exact cell traversal (supercover) for any segments (moving devices),
+  vectorised over segments as ragged gathers; each crossed cell is tested against the lowest line
+  height over its own part of the segment.
 - :class:`SlopeMap`: for a static endpoint e, the viewshed "horizon slope" S_e(cell) = max over the
   cells q between e and the cell of (h_q - z_e) / d_q. LoS from e to a point p at horizontal
   distance D is then ``z_p > z_e + D * S_e(cell(p))``: O(1) per UAV, since LoS from a fixed point
@@ -21,6 +22,7 @@ from cosim.world.dsm import DSM
 
 
 def _grid_coords(dsm: DSM, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(u, v, z) of points in grid units (cell (iy, ix) = (floor v, floor u))."""
     return (p[:, 0] - dsm.x0_m) / dsm.res_m, (p[:, 1] - dsm.y0_m) / dsm.res_m, p[:, 2]
 
 
@@ -66,15 +68,24 @@ def los_reference(dsm: DSM, a: np.ndarray, b: np.ndarray, step_m: float = 0.25,
     return out
 
 
-class SegmentMarcher:
-    """Exact cell traversal (supercover) of many segments at once, as one ragged gather per stage.
+class _Segs:
+    """Per-segment marching parameters in the segment's frame (internal; arrays of length n)."""
 
-    Each segment is walked along its major axis one column at a time; in a column it crosses one or
-    two cells, each tested against the lowest line height over the column. Only the part of a
-    segment below the DSM's highest surface is walked. Stage 1 walks the first ``first_m`` metres
-    from the lower end (or, for a link with a ``witness``, a few columns around the blocking cell
-    found last time; for a link whose witness says LoS, everything); stage 2 walks the rest of the
-    segments still open. A witness only saves time: the answer does not depend on it.
+    __slots__ = ("q0", "z0", "z1", "length", "c0", "f", "ncol", "mq", "mz", "ratio", "base", "cell_0", "cell_1",
+                 "lo", "hi", "swap")
+
+
+class SegmentMarcher:
+    """Exact cell traversal (supercover) of many segments at once, vectorised over segments.
+
+    A segment is walked along its major axis one column at a time; in a column it crosses one or two
+    cells, each tested against the lowest line height over its own part of the segment, so the test
+    is exact for the continuous segment (the reference's 0.25 m sampling is the approximation). Only
+    the part of a segment below the DSM's highest surface is walked. Order of work: the two end
+    columns (the only ones holding endpoint cells) as small arrays; with a ``witness`` from the
+    previous tick, the columns around the old blocking point (a proof of NLoS when it still blocks);
+    then one ragged gather over the rest (without a witness: first ``first_m`` metres from the lower
+    end, then the rest of the segments still open). A witness only saves time, never changes the answer.
     """
 
     def __init__(self, dsm: DSM, first_m: float = 32.0, witness_cols: int = 5):
@@ -92,7 +103,6 @@ class SegmentMarcher:
         self.stride = float(side)
         self.hmax = float(dsm.surface_m.max()) if dsm.surface_m.size else -np.inf
         self.first_m = float(first_m)
-        self.witness_cols = float(witness_cols)
         self._g = np.arange(4096, dtype=np.float64)
         self._origin4 = np.array([self.x0, self.y0, self.x0, self.y0])
         self._box = np.array([nx, ny, nx, ny], dtype=np.float64)
@@ -100,27 +110,6 @@ class SegmentMarcher:
         self._perm = np.array([[1, 0, 3, 2], [3, 2, 1, 0], [0, 1, 2, 3], [2, 3, 0, 1]])
         self._base = np.array([pad.size, pad.size, 0.0, 0.0])
         self._woff = np.arange(-int(witness_cols), int(witness_cols) + 1, dtype=np.float64)
-
-    def _column_hits(self, q_a: np.ndarray, q_b: np.ndarray, z_a: np.ndarray, z_b: np.ndarray, ratio: np.ndarray,
-                     col: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Hit flags of the (one or two) cells a column run crosses, each against the lowest line height
-        over its own part of the run; runs go from (q_a, z_a) to (q_b, z_b), ``ratio`` = dz/dq, ``col`` the
-        padded column index (frame base included). Returns (hit_a, hit_b, cell_a, cell_b)."""
-        f_a = np.floor(q_a)
-        f_b = np.floor(q_b)
-        # height where the run crosses into the next row (used only when the rows differ)
-        z_x = z_a + (np.maximum(f_a, f_b) - q_a) * ratio
-        z_x = np.where(f_a == f_b, z_b, z_x)
-        f_a *= self.stride
-        f_a += col
-        f_b *= self.stride
-        f_b += col
-        i_a = f_a.astype(np.int64)
-        i_b = f_b.astype(np.int64)
-        flat = self.flat
-        h_a = flat[i_a] >= np.minimum(z_a, z_x)
-        h_b = flat[i_b] >= np.minimum(z_x, z_b)
-        return h_a, h_b, i_a, i_b
 
     def _arange(self, n: int) -> np.ndarray:
         if len(self._g) < n:
@@ -145,121 +134,73 @@ class SegmentMarcher:
         wit.fill(np.nan)
         if n == 0:
             return los, wit
-        mul, sub, where, minimum, maximum = np.multiply, np.subtract, np.where, np.minimum, np.maximum
+        sg, todo = self._prepare(a, b)
+        if len(todo):
+            todo = self._block(sg, todo, None if witness is None else np.asarray(witness, float), los, wit)
+        if witness is not None:
+            if len(todo):  # the links that were LoS and the witnesses that failed, in one walk
+                self._walk(sg, todo, sg.lo[todo], sg.hi[todo], los, wit)
+        elif len(todo):
+            L, lo, hi = sg.length[todo], sg.lo[todo], sg.hi[todo]
+            r1 = self.first_m / self.res
+            low0 = sg.z0[todo] <= sg.z1[todo]
+            where, minimum, maximum = np.where, np.minimum, np.maximum
+            open_ = self._walk(sg, todo, where(low0, lo, maximum(lo, L - r1)), where(low0, minimum(hi, r1), hi),
+                               los, wit)
+            rest_lo = where(low0, maximum(lo, r1), lo)
+            rest_hi = where(low0, hi, minimum(hi, L - r1))
+            more = open_ & (rest_hi >= rest_lo)
+            if more.any():
+                self._walk(sg, todo[more], rest_lo[more], rest_hi[more], los, wit)
+        return los, np.where(sg.swap, 1.0 - wit, wit)
+
+    def _prepare(self, a: np.ndarray, b: np.ndarray) -> tuple[_Segs, np.ndarray]:
+        """Segment parameters in their marching frame, and the segments that can be blocked at all."""
+        n = len(a)
+        mul, sub, where, minimum, maximum, floor = np.multiply, np.subtract, np.where, np.minimum, np.maximum, np.floor
         uv = np.concatenate([a[:, :2], b[:, :2]], axis=1)
         uv -= self._origin4
         uv *= 1.0 / self.res  # (n, 4): u_a, v_a, u_b, v_b in grid units
         za, zb = a[:, 2], b[:, 2]
-        virt_a = virt_b = None
+        virt_a = virt_b = keep = None
         if uv.min() < 0.0 or (uv - self._box).max() > 0.0:
             uv, za, zb, virt_a, virt_b, keep = self._clip_to_grid(uv, za, zb)
-        else:
-            keep = None
         d = np.abs(uv[:, 2:] - uv[:, :2])
         xmaj = d[:, 0] >= d[:, 1]
         swap = where(xmaj, uv[:, 2] < uv[:, 0], uv[:, 3] < uv[:, 1])
         case = xmaj * 2 + swap
-        pq = uv[np.arange(n)[:, None], self._perm[case]]  # (n, 4): p0, q0, p1, q1
-        p0, q0, p1, q1 = pq.T
-        z0 = where(swap, zb, za)
-        z1 = where(swap, za, zb)
-        base = self._base[case]
-        length = sub(p1, p0)
+        p0, q0, p1, q1 = uv[np.arange(n)[:, None], self._perm[case]].T  # p along the major axis, p1 >= p0
+        sg = _Segs()
+        sg.swap = swap
+        sg.z0, sg.z1 = z0, z1 = where(swap, zb, za), where(swap, za, zb)
+        sg.base = base = self._base[case]
+        sg.length = length = sub(p1, p0)
         inv = 1.0 / maximum(length, 1e-12)  # zero-length segments are dropped below
-        c0 = np.floor(p0)
-        mq = mul(sub(q1, q0), inv)
-        mz = mul(sub(z1, z0), inv)
-        ratio = mz / (mq + (mq == 0))  # dz/dq; unused where mq == 0 (a column then has one row)
+        sg.c0 = c0 = floor(p0)
+        sg.f = p0 - c0
+        fp1 = floor(p1)
+        sg.ncol = fp1 - c0 + 1.0
+        sg.q0 = q0
+        sg.mq = mq = mul(sub(q1, q0), inv)
+        sg.mz = mz = mul(sub(z1, z0), inv)
+        sg.ratio = mz / (mq + (mq == 0))  # dz/dq; unused where mq == 0 (a column then has one row)
         st = self.stride
-        cell_0 = base + (np.floor(q0) + 1.0) * st + c0 + 1.0
-        cell_1 = base + (np.floor(q1) + 1.0) * st + np.floor(p1) + 1.0
+        cell_0 = base + (floor(q0) + 1.0) * st + c0 + 1.0
+        cell_1 = base + (floor(q1) + 1.0) * st + fp1 + 1.0
         if virt_a is not None:  # an end moved onto the grid's edge by clipping is not an endpoint cell
             cell_0 = where(where(swap, virt_b, virt_a), -1.0, cell_0)
             cell_1 = where(where(swap, virt_a, virt_b), -1.0, cell_1)
+        sg.cell_0, sg.cell_1 = cell_0, cell_1
         # runs (s = p - p0, grid units) where the line is at or below the highest surface
         cross = (self.hmax - z0) / (mz + (mz == 0))  # unused where mz == 0
-        lo = where(mz < 0, maximum(cross, 0.0), 0.0)
+        sg.lo = lo = where(mz < 0, maximum(cross, 0.0), 0.0)
         hi = where(mz > 0, minimum(cross, length), length)
         dead = ((mz == 0) & (z0 > self.hmax)) | (length <= 0)
         if keep is not None:
             dead |= ~keep
         hi[dead] = -1.0
-        f = p0 - c0
-        ncol = np.floor(p1) - c0 + 1.0
-        todo = (hi >= lo).nonzero()[0]
-        if len(todo) == 0:
-            return los, wit
-        # the two end columns (the only ones holding endpoint cells, and where runs are clipped), as (n, 2)
-        Lt, ft = length[todo], f[todo]
-        last = ncol[todo] - 1.0
-        k = np.stack([np.zeros(len(todo)), last], axis=1)
-        s_a = np.stack([np.zeros(len(todo)), maximum(last - ft, 0.0)], axis=1)
-        s_b = np.stack([minimum(1.0 - ft, Lt), Lt], axis=1)
-        mqt, mzt, q0t, z0t = mq[todo][:, None], mz[todo][:, None], q0[todo][:, None], z0[todo][:, None]
-        cidx = (base[todo] + st + c0[todo] + 1.0)[:, None] + k
-        ca, cb = cell_0[todo][:, None], cell_1[todo][:, None]
-        h1, h2, i1, i2 = self._column_hits(q0t + s_a * mqt, q0t + s_b * mqt, z0t + s_a * mzt, z0t + s_b * mzt,
-                                           ratio[todo][:, None], cidx)
-        he = (h1 & (i1 != ca) & (i1 != cb)) | (h2 & (i2 != ca) & (i2 != cb))
-        blk_e = he[:, 0] | he[:, 1]
-        if blk_e.any():
-            side = (~he[blk_e, 0]).astype(np.int64)[:, None]
-            s_e = 0.5 * np.take_along_axis(s_a[blk_e] + s_b[blk_e], side, axis=1)[:, 0]
-            los[todo[blk_e]] = False
-            wit[todo[blk_e]] = s_e / maximum(Lt[blk_e], 1e-12)
-        inner = ~blk_e & (ncol[todo] > 2.0)
-        todo = todo[inner]
-        if len(todo) == 0:
-            return los, where(swap, 1.0 - wit, wit)
-        if witness is not None:
-            # a quick proof of NLoS as small (n, 2w+1) arrays: the columns around the old blocking point
-            w = np.asarray(witness, float)[todo]
-            has = w == w
-            ft, Lt, nct = f[todo], length[todo], ncol[todo]
-            s_w = where(swap[todo], 1.0 - w, w) * Lt
-            k = np.floor(where(has, s_w, 0.0) + ft)[:, None] + self._woff[None, :]
-            k = minimum(maximum(k, 1.0), (nct - 2.0)[:, None])
-            s_in = k - ft[:, None]
-            mqw, mzw, q0w, z0w = mq[todo][:, None], mz[todo][:, None], q0[todo][:, None], z0[todo][:, None]
-            cidx = (base[todo] + st + c0[todo] + 1.0)[:, None] + k
-            q_in = q0w + s_in * mqw
-            z_in = z0w + s_in * mzw
-            h1, h2, _, _ = self._column_hits(q_in, q_in + mqw, z_in, z_in + mzw, ratio[todo][:, None], cidx)
-            hw = h1 | h2
-            hw &= (has & (nct > 2.0))[:, None]
-            bw = hw.any(axis=1)
-            if bw.any():
-                kb = np.take_along_axis(k[bw], hw[bw].argmax(axis=1)[:, None], axis=1)[:, 0]
-                i_b = todo[bw]
-                los[i_b] = False
-                wit[i_b] = (kb + 0.5 - f[i_b]) / length[i_b]
-                todo = todo[~bw]
-            # everything else in one walk: links that were LoS, and the witnesses that failed
-            if len(todo):
-                P = np.stack([q0, z0, length, c0, f, ncol, mq, mz, base, ratio])[:, todo]
-                blk, frac = self._march(P, lo[todo], hi[todo])
-                los[todo[blk]] = False
-                wit[todo[blk]] = frac[blk]
-            return los, where(swap, 1.0 - wit, wit)
-        P = np.stack([q0, z0, length, c0, f, ncol, mq, mz, base, ratio])[:, todo]
-        lo_t, hi_t, L = lo[todo], hi[todo], length[todo]
-        # stage 1: the first metres from the lower end; stage 2: the rest
-        r1 = self.first_m / self.res
-        low0 = z0[todo] <= z1[todo]
-        s_lo = where(low0, lo_t, maximum(lo_t, L - r1))
-        s_hi = where(low0, minimum(hi_t, r1), hi_t)
-        rest_lo = where(low0, maximum(lo_t, r1), lo_t)
-        rest_hi = where(low0, hi_t, minimum(hi_t, L - r1))
-        blk, frac = self._march(P, s_lo, s_hi)
-        los[todo[blk]] = False
-        wit[todo[blk]] = frac[blk]
-        rest = ~blk & (rest_hi >= rest_lo)
-        if rest.any():
-            idx = rest.nonzero()[0]
-            blk2, frac2 = self._march(P[:, idx], rest_lo[idx], rest_hi[idx])
-            los[todo[idx[blk2]]] = False
-            wit[todo[idx[blk2]]] = frac2[blk2]
-        return los, where(swap, 1.0 - wit, wit)
+        sg.hi = hi
+        return sg, (hi >= lo).nonzero()[0]
 
     def _clip_to_grid(self, uv: np.ndarray, za: np.ndarray, zb: np.ndarray) -> tuple[np.ndarray, ...]:
         """Liang-Barsky clip of the segments to the grid box (cells off the grid are open anyway)."""
@@ -272,54 +213,119 @@ class SegmentMarcher:
                 ta, tb = (0.0 - p) / dd, (lim - p) / dd
             par = dd == 0
             out = par & ((p < 0) | (p > lim))
-            lo_t = np.where(par, 0.0, np.minimum(ta, tb))
-            hi_t = np.where(par, 1.0, np.maximum(ta, tb))
-            t0 = np.maximum(t0, lo_t)
-            t1 = np.minimum(t1, hi_t)
+            t0 = np.maximum(t0, np.where(par, 0.0, np.minimum(ta, tb)))
+            t1 = np.minimum(t1, np.where(par, 1.0, np.maximum(ta, tb)))
             t1 = np.where(out, -1.0, t1)
         keep = t1 >= t0
         t0c, t1c = np.where(keep, t0, 0.0), np.where(keep, t1, 0.0)
         new = np.concatenate([uv[:, :2] + d * t0c[:, None], uv[:, :2] + d * t1c[:, None]], axis=1)
         np.clip(new, 0.0, self._box, out=new)
         dz = zb - za
-        return new, za + dz * t0c, za + dz * t1c, t0c > 0, t1c < 1, keep
+        box = self._box[:2]
+        out_a = np.any((uv[:, :2] < 0) | (uv[:, :2] > box), axis=1)  # an end off the grid has no cell on it
+        out_b = np.any((uv[:, 2:] < 0) | (uv[:, 2:] > box), axis=1)
+        return new, za + dz * t0c, za + dz * t1c, out_a, out_b, keep
 
-    def _march(self, P: np.ndarray, s_lo: np.ndarray, s_hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Blocked flags and blocking fraction (along p0 -> p1) of segments with parameters ``P`` (see
-        :meth:`los_witness`), testing their inner columns (1 .. ncol-2) that meet [s_lo, s_hi]."""
-        q0, z0, L, c0, f, ncol, mq, mz, base, ratio = P
+    def _column_hits(self, q_a: np.ndarray, q_b: np.ndarray, z_a: np.ndarray, z_b: np.ndarray, ratio: np.ndarray,
+                     col: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Hit flags of the (one or two) cells a column run crosses, each against the lowest line height
+        over its own part of the run; runs go from (q_a, z_a) to (q_b, z_b), ``ratio`` = dz/dq, ``col`` the
+        padded column index (frame base included). Returns (hit_a, hit_b, cell_a, cell_b)."""
+        f_a = np.floor(q_a)
+        f_b = np.floor(q_b)
+        # height where the run crosses into the next row (used only when the rows differ)
+        z_x = z_a + (np.maximum(f_a, f_b) - q_a) * ratio
+        z_x = np.where(f_a == f_b, z_b, z_x)
+        f_a *= self.stride
+        f_a += col
+        f_b *= self.stride
+        f_b += col
+        i_a = f_a.astype(np.int64)
+        i_b = f_b.astype(np.int64)
+        flat = self.flat
+        h_a = flat[i_a] >= np.minimum(z_a, z_x)
+        h_b = flat[i_b] >= np.minimum(z_x, z_b)
+        return h_a, h_b, i_a, i_b
+
+    def _block(self, sg: _Segs, todo: np.ndarray, witness: np.ndarray | None, los: np.ndarray,
+               wit: np.ndarray) -> np.ndarray:
+        """Test small (n, c) blocks of columns: the first and last column of each segment (runs clipped,
+        endpoint cells skipped) and, with a ``witness``, the inner columns around the previous blocking
+        point. Marks the blocked segments; returns those still open that have inner columns to walk."""
+        minimum, maximum = np.minimum, np.maximum
+        L, f = sg.length[todo], sg.f[todo]
+        last = sg.ncol[todo] - 1.0
+        zero = np.zeros(len(todo))
+        ks = [zero[:, None], last[:, None]]
+        sa = [zero[:, None], maximum(last - f, 0.0)[:, None]]
+        sb = [minimum(1.0 - f, L)[:, None], L[:, None]]
+        has = None
+        if witness is not None:
+            w = witness[todo]
+            has = w == w
+            s_w = np.where(sg.swap[todo], 1.0 - w, w) * L
+            k = np.floor(np.where(has, s_w, 0.0) + f)[:, None] + self._woff[None, :]
+            k = minimum(maximum(k, 1.0), maximum(last - 1.0, 1.0)[:, None])
+            ks.append(k)
+            s_in = k - f[:, None]
+            sa.append(s_in)
+            sb.append(minimum(s_in + 1.0, L[:, None]))
+        k = np.concatenate(ks, axis=1)
+        s_a = np.concatenate(sa, axis=1)
+        s_b = np.concatenate(sb, axis=1)
+        mq, mz, q0, z0 = sg.mq[todo][:, None], sg.mz[todo][:, None], sg.q0[todo][:, None], sg.z0[todo][:, None]
+        col = (sg.base[todo] + self.stride + sg.c0[todo] + 1.0)[:, None] + k
+        ca, cb = sg.cell_0[todo][:, None], sg.cell_1[todo][:, None]
+        h1, h2, i1, i2 = self._column_hits(q0 + s_a * mq, q0 + s_b * mq, z0 + s_a * mz, z0 + s_b * mz,
+                                           sg.ratio[todo][:, None], col)
+        he = (h1 & (i1 != ca) & (i1 != cb)) | (h2 & (i2 != ca) & (i2 != cb))
+        if has is not None:
+            he[:, 2:] &= has[:, None]
+        blk = he.any(axis=1)
+        if blk.any():
+            j = he[blk].argmax(axis=1)[:, None]
+            s_e = 0.5 * np.take_along_axis(s_a[blk] + s_b[blk], j, axis=1)[:, 0]
+            los[todo[blk]] = False
+            wit[todo[blk]] = s_e / maximum(L[blk], 1e-12)
+        return todo[~blk & (last > 1.0)]
+
+    def _walk(self, sg: _Segs, idx: np.ndarray, s_lo: np.ndarray, s_hi: np.ndarray, los: np.ndarray,
+              wit: np.ndarray) -> np.ndarray:
+        """One ragged gather over the inner columns (1 .. ncol-2) of segments ``idx`` that meet their run
+        windows [s_lo, s_hi]; marks the blocked ones and returns a mask of those still open."""
         minimum, maximum, floor = np.minimum, np.maximum, np.floor
+        f, L = sg.f[idx], sg.length[idx]
         k_lo = maximum(floor(s_lo + f), 1.0)
-        cnt = maximum(minimum(floor(s_hi + f), ncol - 2.0) - k_lo + 1.0, 0.0).astype(np.int64)
+        cnt = maximum(minimum(floor(s_hi + f), sg.ncol[idx] - 2.0) - k_lo + 1.0, 0.0).astype(np.int64)
         ends = np.add.accumulate(cnt)
         first = ends - cnt
         total = int(ends[-1])
-        nwin = len(cnt)
         if total == 0:
-            return np.zeros(nwin, bool), np.full(nwin, np.nan)
+            return np.ones(len(idx), bool)
         g = self._arange(total)
+        mq, mz = sg.mq[idx], sg.mz[idx]
         s_first = k_lo - f - first  # run at each column's entry is g + s_first (inner columns: no clipping)
         rmq = mq.repeat(cnt)
         q_in = g * rmq
-        q_in += (q0 + s_first * mq).repeat(cnt)
+        q_in += (sg.q0[idx] + s_first * mq).repeat(cnt)
         rmz = mz.repeat(cnt)
         z_in = g * rmz
-        z_in += (z0 + s_first * mz).repeat(cnt)
-        col = g + (base + self.stride + c0 + k_lo + 1.0 - first).repeat(cnt)
-        h1, h2, _, _ = self._column_hits(q_in, q_in + rmq, z_in, z_in + rmz, ratio.repeat(cnt), col)
+        z_in += (sg.z0[idx] + s_first * mz).repeat(cnt)
+        col = g + (sg.base[idx] + self.stride + sg.c0[idx] + k_lo + 1.0 - first).repeat(cnt)
+        h1, h2, _, _ = self._column_hits(q_in, q_in + rmq, z_in, z_in + rmz, sg.ratio[idx].repeat(cnt), col)
         hit = np.zeros(total + 1, bool)
         h = hit[:total]
         np.logical_or(h1, h2, out=h)
         blk = np.logical_or.reduceat(hit, first)
         blk &= cnt > 0
-        frac = np.empty(nwin)
-        frac.fill(np.nan)
         if blk.any():
             hp = h.nonzero()[0]
             fb = first[blk]
             k_hit = k_lo[blk] + (hp[hp.searchsorted(fb)] - fb)
-            frac[blk] = (k_hit + 0.5 - f[blk]) / L[blk]
-        return blk, frac
+            ib = idx[blk]
+            los[ib] = False
+            wit[ib] = (k_hit + 0.5 - f[blk]) / L[blk]
+        return ~blk
 
 
 def _border_cells(iy0: int, iy1: int, ix0: int, ix1: int) -> tuple[np.ndarray, np.ndarray]:
@@ -454,7 +460,8 @@ class SlopeMap:
         # a cell in column k takes the running max over columns 1..k-1, and the column's first cell when
         # it is the second one; the cell is the ray's at the column centre
         q_mid = (q_in + q_out) * f32(0.5)
-        r_mid = np.floor(q_mid).astype(np.int64)
+        fl_mid = np.floor(q_mid)
+        r_mid = fl_mid.astype(np.int64)
         second = (r_mid == r_out) & ~same
         before = np.where(second[1:], np.maximum(cum[:-1], sl_in[1:]), cum[:-1])
         pcell = (lim_p - col) if flip else (col - 1)
@@ -469,7 +476,7 @@ class SlopeMap:
         if self.assign == "max":
             np.maximum.at(out, cell, val)  # column-1 cells stay open (-inf)
         else:  # the ray passing closest to the cell centre
-            off = np.abs(q_mid[1:] - (r_mid[1:] + f32(0.5)))[m]
+            off = np.abs(q_mid[1:] - fl_mid[1:] - f32(0.5))[m]
             np.minimum.at(self._best, cell, off)
             sel = off <= self._best[cell]
             out[cell[sel]] = val[sel]

@@ -19,12 +19,11 @@ from cosim.radio.links import (
     iot_sinr,
     lin_to_db,
     noise_dbm,
-    power_split,
     serving_sinr,
 )
 from cosim.radio.los import SegmentMarcher, SlopeMap
 from cosim.radio.params import RadioParams
-from cosim.radio.pathloss import ShadowFading, pathloss_db, shadow_sigma_db
+from cosim.radio.pathloss import AERIAL_MIN_H, ShadowFading, aerial_pathloss_db, pathloss_db, shadow_sigma_db
 from cosim.radio.qos import ServiceProcess
 from cosim.world.dsm import DSM
 
@@ -108,10 +107,21 @@ class RadioModel:
         if len(self.services.types) != self.n_dev:
             raise ValueError("services must cover n_gd + n_pd devices")
         self.noise_dbm = noise_dbm(p.bandwidth_hz, p.noise_figure_db)
+        self._gflat = dsm.ground_m.ravel()
+        self._gx0, self._gy0, self._ginv = float(dsm.x0_m), float(dsm.y0_m), 1.0 / float(dsm.res_m)
         self._witness: np.ndarray | None = None
         self._shadow: ShadowFading | None = None
         self._last_uav: np.ndarray | None = None
         self._last_pd: np.ndarray | None = None
+
+    def _ground(self, p: np.ndarray) -> np.ndarray:
+        """Ground height under points (nearest cell; 0 off the grid)."""
+        ix = np.floor((p[:, 0] - self._gx0) * self._ginv)
+        iy = np.floor((p[:, 1] - self._gy0) * self._ginv)
+        ny, nx = self.dsm.shape
+        inside = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
+        i = (np.minimum(np.maximum(iy, 0), ny - 1) * nx + np.minimum(np.maximum(ix, 0), nx - 1)).astype(np.int64)
+        return np.where(inside, self._gflat[i], 0.0)
 
     # -- LoS ------------------------------------------------------------------------------------
 
@@ -166,25 +176,25 @@ class RadioModel:
         if advance_services:
             self.services.step()
         bs_los, dev_los = self.los(uav, pd, pd_mask)
-        h_ut = uav[:, 2] - self.dsm.ground_at(uav[:, 0], uav[:, 1], 0.0)
+        h_ut = uav[:, 2] - self._ground(uav)
         # geometry: antennas (gain from the panel frames) and devices
-        theta, phi, d3_bs = self.antennas.local_angles(uav)
-        gain_bs = self.antennas.gain_from_local(theta, phi)
+        gain_bs, d3_bs = self.antennas.gain_and_distance(uav)
         dev = np.concatenate([self.gd_xyz_m, pd])
         dv = uav[:, None, :] - dev[None, :, :]
-        d2_dev = np.hypot(dv[..., 0], dv[..., 1])
-        d3_dev = np.sqrt(d2_dev * d2_dev + dv[..., 2] ** 2)
-        h_dev = np.concatenate([self._h_gd, pd[:, 2] - self.dsm.ground_at(pd[:, 0], pd[:, 1], 0.0)])
+        dv *= dv
+        d2sq_dev = dv[..., 0] + dv[..., 1]
         # one path-loss call for both link sets: (n_uav, n_ant + n_dev)
-        d3 = np.concatenate([d3_bs, d3_dev], axis=1)
+        d3 = np.concatenate([d3_bs, np.sqrt(d2sq_dev + dv[..., 2])], axis=1)
         los = np.concatenate([bs_los, dev_los], axis=1)
-        h_other = np.concatenate([self._h_ant, h_dev])[None, :]
-        d2 = None
-        if np.any(h_ut <= 22.5):
+        if np.all(h_ut > AERIAL_MIN_H[p.pathloss]):
+            pl = aerial_pathloss_db(d3, h_ut[:, None], p.carrier_ghz, los, p.pathloss)
+        else:  # low flight: the 38.901 ground model needs d2D and the other end's height above ground
             d2_bs = np.hypot(uav[:, None, 0] - self.antennas.xyz_m[None, :, 0],
                              uav[:, None, 1] - self.antennas.xyz_m[None, :, 1])
-            d2 = np.concatenate([d2_bs, d2_dev], axis=1)
-        pl = pathloss_db(d2 if d2 is not None else d3, d3, h_other, h_ut[:, None], p.carrier_ghz, los, p.pathloss)
+            d2 = np.concatenate([d2_bs, np.sqrt(d2sq_dev)], axis=1)
+            h_dev = np.concatenate([self._h_gd, pd[:, 2] - self._ground(pd)])
+            h_other = np.concatenate([self._h_ant, h_dev])[None, :]
+            pl = pathloss_db(d2, d3, h_other, h_ut[:, None], p.carrier_ghz, los, p.pathloss)
         if p.shadowing:
             pl = pl + self._shadowing(uav, pd, h_ut, los)
         pl_bs, pl_dev = pl[:, : self.n_ant], pl[:, self.n_ant:]
@@ -196,8 +206,8 @@ class RadioModel:
         g_dev = p.uav_antenna_gain_dbi + p.iot_antenna_gain_dbi - pl_dev
         rx_dev = np.where(active[None, :], p.iot_tx_power_dbm + g_dev, -np.inf)
         conn, cmask = associate(rx_dev, active, p.m_devices)
-        if split is None:
-            delta = power_split(np.zeros((n_uav, p.m_devices)), p.power_budget, cmask)
+        if split is None:  # epsilon shared equally by the connected devices
+            delta = cmask * (p.power_budget / np.maximum(cmask.sum(axis=1, keepdims=True), 1))
         else:
             delta = np.where(cmask, np.asarray(split, float).reshape(n_uav, p.m_devices), 0.0)
         return self._iot(g_dev, pl_dev, conn, cmask, delta, active,

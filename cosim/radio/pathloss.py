@@ -68,6 +68,26 @@ def aerial_nlos_db(d3d: np.ndarray, h_ut: np.ndarray, fc_ghz: float, scenario: s
     return np.maximum(nlos, aerial_los_db(d, h, fc_ghz, scenario))
 
 
+def aerial_pathloss_db(d3d: np.ndarray, h_ut: np.ndarray, fc_ghz: float, los: np.ndarray,
+                       scenario: str = "UMa-AV") -> np.ndarray:
+    """LoS or NLoS aerial path loss per link in one pass (same numbers as the two functions above)."""
+    _check(scenario)
+    lg = np.log10(np.maximum(d3d, _MIN_D))
+    lh = np.log10(np.clip(h_ut, AERIAL_MIN_H[scenario], AERIAL_MAX_H))
+    lf = 20.0 * np.log10(fc_ghz)
+    lfs = 20.0 * np.log10(40.0 * np.pi * fc_ghz / 3.0)
+    if scenario == "UMa-AV":
+        pl_los = 28.0 + lf + 22.0 * lg
+        nlos = -17.5 + lfs + (46.0 - 7.0 * lh) * lg
+    elif scenario == "UMi-AV":
+        pl_los = np.maximum(lfs + 20.0 * lg, 30.9 + lf + (22.25 - 0.5 * lh) * lg)
+        nlos = 32.4 + lf + (43.2 - 7.6 * lh) * lg
+    else:
+        pl_los = np.maximum(23.9 - 1.8 * lh, 20.0) * lg + lfs
+        nlos = -12.0 + lfs + (35.0 - 5.3 * lh) * lg
+    return np.where(los, pl_los, np.maximum(nlos, pl_los))
+
+
 # --- TR 38.901 Table 7.4.1-1 (ground UE) -------------------------------------------------------
 
 def ground_los_db(d2d: np.ndarray, d3d: np.ndarray, h_bs: np.ndarray, h_ut: np.ndarray, fc_ghz: float,
@@ -128,8 +148,7 @@ def pathloss_db(d2d: np.ndarray, d3d: np.ndarray, h_bs: np.ndarray, h_ut: np.nda
     h_ut = np.asarray(h_ut, float)
     shape = np.broadcast_shapes(np.shape(d2d), np.shape(d3d), np.shape(h_bs), h_ut.shape, los.shape)
     aerial = np.broadcast_to(h_ut > AERIAL_MIN_H[scenario], shape)
-    out = np.where(los, aerial_los_db(d3d, h_ut, fc_ghz, scenario), aerial_nlos_db(d3d, h_ut, fc_ghz, scenario))
-    out = np.broadcast_to(out, shape)
+    out = np.broadcast_to(aerial_pathloss_db(d3d, h_ut, fc_ghz, los, scenario), shape)
     if aerial.all():
         return np.array(out)
     ground = np.where(los, ground_los_db(d2d, d3d, h_bs, h_ut, fc_ghz, scenario),

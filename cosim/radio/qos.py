@@ -44,20 +44,22 @@ DEFAULT_SERVICES: tuple[ServiceType, ...] = (
 DEFAULT_PROBS: tuple[float, ...] = (0.4, 0.3, 0.2, 0.1)
 
 
+def _table(services: tuple[ServiceType, ...]) -> np.ndarray:
+    """(5, n_types): 1/rate, elastic, steepness, weight, logistic offset sigma(-a)."""
+    a = np.array([s.steepness for s in services])
+    return np.stack([1.0 / np.array([s.rate_bps for s in services]), np.array([s.elastic for s in services], float),
+                     a, np.array([s.weight for s in services]), 1.0 / (1.0 + np.exp(a))])
+
+
 def utility(capacity_bps: np.ndarray, service: np.ndarray,
-            services: tuple[ServiceType, ...] = DEFAULT_SERVICES) -> np.ndarray:
-    """QoS utility of each link's capacity for its service type index, weighted, in [0, weight)."""
-    c = np.maximum(np.asarray(capacity_bps, float), 0.0)
-    sidx = np.asarray(service, np.int64)
-    rate = np.array([s.rate_bps for s in services])[sidx]
-    el = np.array([s.elastic for s in services])[sidx]
-    a = np.array([s.steepness for s in services])[sidx]
-    w = np.array([s.weight for s in services])[sidx]
-    x = c / rate
+            services: tuple[ServiceType, ...] = DEFAULT_SERVICES, table: np.ndarray | None = None) -> np.ndarray:
+    """QoS utility of each link's capacity for its service type index, weighted, in [0, weight]."""
+    tab = _table(services) if table is None else table
+    inv_rate, el, a, w, s0 = tab[:, np.asarray(service, np.int64)]
+    x = np.maximum(np.asarray(capacity_bps, float), 0.0) * inv_rate
     u_el = -np.expm1(-np.log(2.0) * x)
-    s0 = 1.0 / (1.0 + np.exp(a))
     u_in = (1.0 / (1.0 + np.exp(-a * (x - 1.0))) - s0) / (1.0 - s0)
-    return w * np.where(el, u_el, u_in)
+    return w * np.where(el > 0, u_el, u_in)
 
 
 class ServiceProcess:
@@ -74,16 +76,23 @@ class ServiceProcess:
         self.probs = p / p.sum()
         self.p_switch = float(p_switch)
         self.rng = rng
-        self.types = rng.choice(len(p), size=n, p=self.probs)
+        self._cum = np.cumsum(self.probs)
+        self._cum[-1] = 1.0
+        self._table = _table(self.services)
+        self.types = self._draw(n)
+
+    def _draw(self, n: int) -> np.ndarray:
+        return np.minimum(self._cum.searchsorted(self.rng.random(n), side="right"), len(self._cum) - 1)
 
     def step(self) -> np.ndarray:
         """Advance one tick; returns the types (n,) int."""
         n = len(self.types)
-        switch = self.rng.random(n) < self.p_switch
-        new = self.rng.choice(len(self.probs), size=n, p=self.probs)
-        self.types = np.where(switch, new, self.types)
+        switch = (self.rng.random(n) < self.p_switch).nonzero()[0]
+        if len(switch):
+            self.types = self.types.copy()
+            self.types[switch] = self._draw(len(switch))
         return self.types
 
     def utility(self, capacity_bps: np.ndarray, device: np.ndarray) -> np.ndarray:
         """Utility of capacities for devices ``device`` (same shape)."""
-        return utility(capacity_bps, self.types[np.asarray(device)], self.services)
+        return utility(capacity_bps, self.types[np.asarray(device)], self.services, self._table)

@@ -123,8 +123,9 @@ def test_map_lookup_monotone_in_height(city):
 
 
 @settings(max_examples=40, deadline=None)
-@given(st.lists(st.floats(-30, 330), min_size=4, max_size=4), st.floats(0, 50), st.floats(0, 130))
+@given(st.lists(st.floats(-30, 330), min_size=4, max_size=4), st.floats(0.5, 50), st.floats(0.5, 130))
 def test_marcher_symmetric(city, xy, za, zb):
+    """a -> b and b -> a agree (ends above the open ground, so no exact ties with the surface)."""
     a = np.array([[xy[0], xy[1], za]])
     b = np.array([[xy[2], xy[3], zb]])
     m = SegmentMarcher(city)
