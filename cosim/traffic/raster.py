@@ -98,17 +98,6 @@ def polygon_cells(grid: Grid, ring: np.ndarray,
     return rs, cs, inside
 
 
-def fill_polygon(values: np.ndarray, grid: Grid, ring: np.ndarray, value: float,
-                 holes: list[np.ndarray] | tuple = ()) -> None:
-    """Raise cells inside the polygon to at least ``value`` (max-composite: overlaps keep the taller)."""
-    got = polygon_cells(grid, ring, holes)
-    if got is None:
-        return
-    rs, cs, inside = got
-    sub = values[rs, cs]
-    np.maximum(sub, np.where(inside, value, sub), out=sub)
-
-
 def fill_polygon_mask(mask: np.ndarray, grid: Grid, ring: np.ndarray) -> None:
     """Set cells inside the polygon."""
     got = polygon_cells(grid, ring)

@@ -31,7 +31,7 @@ import numpy as np
 from cosim.errors import DataError, SimulationError
 from cosim.traffic.demand import HoldDemand, HoldParams, TripPool, read_trip_pool
 from cosim.traffic.netfile import PedestrianNetwork, check_well_formed, net_location, pedestrian_network
-from cosim.traffic.sumo_tools import binary
+from cosim.traffic.sumo_tools import binary, error_lines
 from cosim.world.geo import GeoFrame, SumoFrame
 
 DEMANDS = ("hold", "routes")
@@ -107,12 +107,6 @@ def _capture_stderr() -> Iterator[list[str]]:
             os.close(saved)
             tmp.seek(0)
             out.append(tmp.read().decode("utf-8", "replace"))
-
-
-def _first_errors(text: str) -> str:
-    lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
-    errs = [ln.removeprefix("Error: ") for ln in lines if ln.startswith("Error")]
-    return "; ".join(errs[:2]) if errs else ""
 
 
 class PedestrianSession:
@@ -233,7 +227,7 @@ class PedestrianSession:
         return args + self.sumo_args
 
     def _fail(self, exc: BaseException | None, captured: str, what: str) -> SimulationError:
-        msg = _first_errors(captured) or (str(exc) if exc is not None else "") or "unknown error"
+        msg = error_lines(captured) or (str(exc) if exc is not None else "") or "unknown error"
         msg = " ".join(msg.split())
         low = msg.lower()
         culprit: Path | list[Path] = self.net
@@ -282,10 +276,7 @@ class PedestrianSession:
 
                 with _capture_stderr() as captured:
                     libsumo.start([str(binary("sumo")), *self._args(self.seed)])
-                from libsumo import _libsumo
-
                 self._api = libsumo
-                self._get3d = _libsumo.person_getPosition3D  # the raw getter, without the wrapper call
             else:
                 import traci
 
@@ -295,9 +286,28 @@ class PedestrianSession:
                 self._api = traci.getConnection(self._label)
         except Exception as exc:  # libsumo.TraCIException / traci FatalTraCIError and friends
             raise self._fail(exc, "".join(captured), "start") from None
+        self._bind()
         self._started = True
         atexit.register(self.close)
         return self._begin_episode()
+
+    def _bind(self) -> None:
+        """The per-tick getters; under libsumo the raw SWIG functions (no wrapper call per person)."""
+        if self.backend == "libsumo":
+            from libsumo import _libsumo as raw
+
+            self._get3d = raw.person_getPosition3D
+            self._get_ids = raw.person_getIDList
+            self._get_arrived = raw.simulation_getArrivedPersonIDList
+            self._get_departed = raw.simulation_getDepartedPersonIDList
+            self._get_time = raw.simulation_getTime
+        else:
+            api = self._api
+            self._get3d = api.person.getPosition3D
+            self._get_ids = api.person.getIDList
+            self._get_arrived = api.simulation.getArrivedPersonIDList
+            self._get_departed = api.simulation.getDepartedPersonIDList
+            self._get_time = api.simulation.getTime
 
     def reset(self, seed: int) -> PDState:
         """New episode: ``load()`` SUMO with an explicit ``seed``; return the first state (tick 0)."""
@@ -398,12 +408,10 @@ class PedestrianSession:
         :meth:`step` calls it; it is public for benchmarks that step SUMO themselves. Membership
         changes come from the step's departed/arrived lists (cheap); ``len(getIDList())`` is the
         count and a full re-slot from ``getIDList`` runs whenever the two disagree."""
-        api = self._api
         st = self.state
-        ids = api.person.getIDList()
-        sim = api.simulation
-        arrived = sim.getArrivedPersonIDList()
-        departed = sim.getDepartedPersonIDList()
+        ids = self._get_ids()
+        arrived = self._get_arrived()
+        departed = self._get_departed()
         if self._any_fresh:
             st.fresh[:] = False
             self._any_fresh = False
@@ -412,7 +420,7 @@ class PedestrianSession:
             self._reslot(ids)
         if self._fetch_ids:
             self._fetch()
-        st.t_s = sim.getTime()
+        st.t_s = self._get_time()
         st.tick += 1
         st.n_active = len(ids)
         return st.n_active

@@ -77,11 +77,11 @@ def tool_env() -> dict[str, str]:
     return env
 
 
-def _error_lines(text: str, limit: int = 3) -> str:
+def error_lines(text: str, limit: int = 2, fallback: int = 0) -> str:
+    """SUMO's first ``Error:`` lines in ``text`` joined by "; " (else its last ``fallback`` lines)."""
     lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
-    errs = [ln for ln in lines if ln.lower().startswith(("error", "fatal", "quitting"))]
-    picked = (errs or lines[-limit:])[:limit]
-    return "; ".join(picked) if picked else "no message"
+    errs = [ln.removeprefix("Error: ") for ln in lines if ln.lower().startswith(("error", "fatal", "quitting"))]
+    return "; ".join((errs or lines[len(lines) - fallback:] if fallback else errs)[:limit])
 
 
 def run_tool(args: list[str | os.PathLike[str]], *, what: str, file: str | os.PathLike[str],
@@ -102,5 +102,5 @@ def run_tool(args: list[str | os.PathLike[str]], *, what: str, file: str | os.Pa
     out = (proc.stdout or "") + (proc.stderr or "")
     if proc.returncode != 0:
         how = f"crashed (signal {-proc.returncode})" if proc.returncode < 0 else f"failed (exit {proc.returncode})"
-        raise DataError(f"{what} {how}: {_error_lines(out)}", file=file)
+        raise DataError(f"{what} {how}: {error_lines(out, 3, fallback=3) or 'no message'}", file=file)
     return out
