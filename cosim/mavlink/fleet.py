@@ -229,6 +229,8 @@ class Fleet:
         if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(vel)) and np.all(np.isfinite(bat))
                 and math.isfinite(t_sim_s)):
             raise ValueError("publish_state: non-finite state")
+        if st.have_state and t_sim_s > st.t_sim:
+            st.dt_last = float(t_sim_s) - st.t_sim
         st.t_sim = float(t_sim_s)
         st.pos = pos.copy()
         st.vel = vel.copy()

@@ -132,6 +132,7 @@ class FleetState:
         self.home_lat = np.atleast_1d(np.asarray(lat, float))
         self.home_lon = np.atleast_1d(np.asarray(lon, float))
         self.t_sim = 0.0
+        self.dt_last = 0.0  # the last sim step (t_sim increment between publish_state calls)
         self.have_state = False
         self.pos = self.home.copy()
         self.vel = np.zeros((self.n, 3))
@@ -262,6 +263,8 @@ class Vehicle:
 
     def _fresh(self, sp: Setpoint, within: float) -> bool:
         age = self._link_now(sp.source.transport) - sp.t
+        if sp.source == self.policy:  # one action per sim step: never stale within a step, however long
+            within = max(within, self.state.dt_last * 1.000001)
         return 0.0 <= age <= within  # a clock that went back (a new episode) makes old setpoints stale
 
     def _fresh_source(self, requester: Source) -> Source | None:

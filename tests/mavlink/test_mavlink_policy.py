@@ -90,6 +90,24 @@ def test_policy_setpoints_time_out_on_sim_time_only() -> None:
         assert all(x is Control.HOLD for x in c.controller) and np.all(c.vel_enu == 0.0)
 
 
+def test_policy_keeps_control_over_long_sim_steps() -> None:
+    """With 2 s sim steps, a poll between publish_state and send_actions must not time the policy out."""
+    f, link = start()
+    with f:
+        for k in range(1, 6):
+            f.publish_state(2.0 * k, HOME3, np.zeros((3, 3)), np.ones(3))
+            f.poll()  # e.g. the loop serving the links while it waits
+            assert all(x is Control.POLICY for x in f.commands().controller), k
+            link.send_actions(np.ones((3, 3)))
+            f.poll()
+        f.publish_state(12.0, HOME3, np.zeros((3, 3)), np.ones(3))  # last action one step old: still fresh
+        f.poll()
+        assert all(x is Control.POLICY for x in f.commands().controller)
+        f.publish_state(14.0, HOME3, np.zeros((3, 3)), np.ones(3))  # a whole step without an action
+        f.poll()
+        assert all(x is Control.HOLD for x in f.commands().controller)
+
+
 def test_outside_takeover_and_hand_back() -> None:
     clock = Clock()
     f, link = start(clock=clock)
