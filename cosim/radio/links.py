@@ -23,14 +23,17 @@ def dbm_to_mw(p_dbm: np.ndarray) -> np.ndarray:
     return np.power(10.0, np.asarray(p_dbm, float) * 0.1)
 
 
-def mw_to_dbm(p_mw: np.ndarray) -> np.ndarray:
-    with np.errstate(divide="ignore"):
-        return 10.0 * np.log10(p_mw)
-
-
 def lin_to_db(x: np.ndarray) -> np.ndarray:
-    with np.errstate(divide="ignore"):
-        return 10.0 * np.log10(x)
+    """10 log10(x), -inf where x <= 0 (no warnings)."""
+    x = np.asarray(x, float)
+    out = np.full(x.shape, -np.inf)
+    np.log10(x, out=out, where=x > 0)
+    out *= 10.0
+    return out if out.ndim else float(out)
+
+
+def mw_to_dbm(p_mw: np.ndarray) -> np.ndarray:
+    return lin_to_db(p_mw)
 
 
 def serving_sinr(rx_dbm: np.ndarray, noise_dbm_: float) -> tuple[np.ndarray, np.ndarray]:

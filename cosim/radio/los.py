@@ -283,10 +283,10 @@ class SegmentMarcher:
             he[:, 2:] &= has[:, None]
         blk = he.any(axis=1)
         if blk.any():
-            j = he[blk].argmax(axis=1)[:, None]
-            s_e = 0.5 * np.take_along_axis(s_a[blk] + s_b[blk], j, axis=1)[:, 0]
-            los[todo[blk]] = False
-            wit[todo[blk]] = s_e / maximum(L[blk], 1e-12)
+            rows = blk.nonzero()[0]
+            j = he[rows].argmax(axis=1)
+            los[todo[rows]] = False
+            wit[todo[rows]] = 0.5 * (s_a[rows, j] + s_b[rows, j]) / maximum(L[rows], 1e-12)
         return todo[~blk & (last > 1.0)]
 
     def _walk(self, sg: _Segs, idx: np.ndarray, s_lo: np.ndarray, s_hi: np.ndarray, los: np.ndarray,
