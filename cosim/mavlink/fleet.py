@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 import select
+import struct
 import time
 from collections import deque
 from collections.abc import Callable, Iterable, Sequence
@@ -123,7 +124,7 @@ class Fleet:
         self._encoders: dict[tuple[int, str], mavlink2.MAVLink] = {}
         self._frames: deque[Frame] | None = deque(maxlen=record_limit) if record_frames else None
         self.counters = {"frames_overflow": 0, "setpoints_rejected": 0, "splits_rejected": 0, "commands": 0,
-                         "commands_refused": 0}
+                         "commands_refused": 0, "encode_errors": 0}
         self._handlers: dict[str, Callable[[Transport, Source, Address | None, Any], None]] = {
             "COMMAND_LONG": self._on_command, "COMMAND_INT": self._on_command,
             "SET_POSITION_TARGET_LOCAL_NED": self._on_setpoint, "SET_MODE": self._on_set_mode,
@@ -227,20 +228,27 @@ class Fleet:
         vel = np.asarray(vel_enu, dtype=float).reshape(n, 3)
         bat = np.asarray(battery_frac, dtype=float).reshape(n)
         if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(vel)) and np.all(np.isfinite(bat))
-                and math.isfinite(t_sim_s)):
-            raise ValueError("publish_state: non-finite state")
+                and math.isfinite(t_sim_s) and t_sim_s >= 0):
+            raise ValueError("publish_state: non-finite state or negative time")
         if st.have_state and t_sim_s > st.t_sim:
             st.dt_last = float(t_sim_s) - st.t_sim
         st.t_sim = float(t_sim_s)
         st.pos = pos.copy()
         st.vel = vel.copy()
         st.battery = bat.copy()
-        st.voltage = (default_voltage(bat) if battery_voltage_v is None
-                      else np.asarray(battery_voltage_v, dtype=float).reshape(n).copy())
-        if ground_z_m is not None:
-            st.ground_z = np.asarray(ground_z_m, dtype=float).reshape(n).copy()
-        if heading_rad is not None:
-            st.heading = np.asarray(heading_rad, dtype=float).reshape(n).copy()
+        extra = {}
+        for name, arr in (("battery_voltage_v", battery_voltage_v), ("ground_z_m", ground_z_m),
+                          ("heading_rad", heading_rad)):
+            if arr is not None:
+                a = np.asarray(arr, dtype=float).reshape(n).copy()
+                if not np.all(np.isfinite(a)):
+                    raise ValueError(f"publish_state: non-finite {name}")
+                extra[name] = a
+        st.voltage = extra.get("battery_voltage_v", default_voltage(bat))
+        if "ground_z_m" in extra:
+            st.ground_z = extra["ground_z_m"]
+        if "heading_rad" in extra:
+            st.heading = extra["heading_rad"]
         else:
             moving = np.hypot(vel[:, 0], vel[:, 1]) > 0.3
             if moving.any():
@@ -342,10 +350,14 @@ class Fleet:
         return data
 
     def _reply(self, tr: Transport, v: Vehicle, addr: Address | None, msg: Any) -> None:
-        tr.send(self._pack(v, tr, msg), addr)
+        self._broadcast(tr, v, msg, [addr])
 
     def _broadcast(self, tr: Transport, v: Vehicle, msg: Any, dests: list[Address | None]) -> None:
-        data = self._pack(v, tr, msg)
+        try:
+            data = self._pack(v, tr, msg)
+        except (struct.error, OverflowError, ValueError):  # a state value no MAVLink field can hold
+            self.counters["encode_errors"] += 1
+            return
         for d in dests:
             tr.send(data, d)
 

@@ -146,9 +146,12 @@ class FleetState:
         self._geo = None
 
     def latlon(self) -> tuple[np.ndarray, np.ndarray]:
+        """lat, lon (degrees) of every UAV; a position far outside the projection's domain clips."""
         if self._geo is None:
             lon, lat = self.frame.to_wgs84(self.pos[:, 0], self.pos[:, 1])
-            self._geo = (np.atleast_1d(np.asarray(lat, float)), np.atleast_1d(np.asarray(lon, float)))
+            lat = np.clip(np.nan_to_num(np.atleast_1d(np.asarray(lat, float)), nan=self.frame.lat0), -90, 90)
+            lon = np.clip(np.nan_to_num(np.atleast_1d(np.asarray(lon, float)), nan=self.frame.lon0), -180, 180)
+            self._geo = (lat, lon)
         return self._geo
 
     @property
@@ -168,6 +171,10 @@ def _clip(v: float, lo: float, hi: float) -> float:
 
 def _i16(v: float) -> int:
     return int(_clip(round(v), -32767, 32767))
+
+
+def _i32(v: float) -> int:
+    return int(_clip(round(v), -(2**31) + 1, 2**31 - 1))
 
 
 def _param_id(raw: Any) -> str:
@@ -386,7 +393,8 @@ class Vehicle:
         # RTL
         home = self.home
         if self.rtl_phase == "climb":
-            out[2] = self.param("MPC_Z_VEL_MAX_UP")
+            climb_to = home[2] + self.param("RTL_RETURN_ALT")
+            out[2] = _clip(POS_GAIN * (climb_to - pos[2]), 0.0, self.param("MPC_Z_VEL_MAX_UP"))
         elif self.rtl_phase == "return":
             out[:2] = self._towards(np.array([home[0], home[1], pos[2]]))[:2]
         elif not self.landed:
@@ -629,10 +637,10 @@ class Vehicle:
         if name in ("GLOBAL_POSITION_INT", "GPS_RAW_INT"):
             lat, lon = st.latlon()
             la, lo = int(round(lat[i] * 1e7)), int(round(lon[i] * 1e7))
-            alt_mm = int(round((alt0 + pos[2]) * 1000.0))
+            alt_mm = _i32((alt0 + pos[2]) * 1000.0)
             if name == "GLOBAL_POSITION_INT":
                 return mavlink2.MAVLink_global_position_int_message(
-                    t_ms, la, lo, alt_mm, int(round((pos[2] - self.home[2]) * 1000.0)),
+                    t_ms, la, lo, alt_mm, _i32((pos[2] - self.home[2]) * 1000.0),
                     _i16(vel[1] * 100), _i16(vel[0] * 100), _i16(-vel[2] * 100), int(hdg * 100) % 36000)
             gs = math.hypot(vel[0], vel[1])
             return mavlink2.MAVLink_gps_raw_int_message(

@@ -102,6 +102,22 @@ def test_positions_match_published_state(fleet: Fleet, gcs: Client) -> None:
         assert all(a.target_system == 255 for a in types(got, "COMMAND_ACK"))
 
 
+def test_extreme_states_do_not_break_telemetry(fleet: Fleet, gcs: Client, clock: Clock) -> None:
+    fleet.publish_state(5.0, np.array([[1e39, -1e39, 1e39], [1e12, 1e12, -1e12], [0, 0, 0]]),
+                        np.array([[1e39, 0, 0], [0, 0, 0], [0, 0, 0]]), np.array([2.0, -1.0, 0.5]),
+                        battery_voltage_v=np.array([1e9, -5, 15]))
+    for _ in range(20):
+        clock.advance(0.1)
+        got = gcs.exchange(polls=1)
+    assert any(m.get_srcSystem() == 3 for m in got)
+    assert fleet.stats["fleet"]["encode_errors"] > 0  # 1e39 fits no float32 field: that frame is skipped
+    assert np.all(np.isfinite(fleet.commands().vel_enu))
+    with pytest.raises(ValueError):
+        fleet.publish_state(6.0, HOME3, np.zeros((3, 3)), np.ones(3), heading_rad=np.array([0, np.nan, 0]))
+    with pytest.raises(ValueError):
+        fleet.publish_state(-1.0, HOME3, np.zeros((3, 3)), np.ones(3))
+
+
 def test_commands_are_acked_to_the_sender(fleet: Fleet, gcs: Client) -> None:
     other = Client(fleet, sysid=245, compid=190)
     try:
