@@ -60,7 +60,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--ticks", type=int, default=300, help="ticks of the fast model (default 300)")
     ap.add_argument("--ref-ticks", type=int, default=60, help="ticks also run through the reference (default 60)")
-    ap.add_argument("--repeat", type=int, default=3, help="repeat the fast run, keep the best (default 3)")
+    ap.add_argument("--repeat", type=int, default=3, help="repeat the fast run, keep the best median (default 3)")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
     rng = np.random.default_rng(args.seed)
@@ -83,20 +83,22 @@ def main() -> None:
     for _ in range(args.repeat):
         model.reset()
         step_t, los_t = [], []
+        c0 = time.process_time()
         for uav, pd in seq[: args.ticks]:
             t = time.perf_counter()
             model.step(uav, pd, mask)
             step_t.append(time.perf_counter() - t)
+        cpu = (time.process_time() - c0) / args.ticks
         model.reset()
         for uav, pd in seq[: args.ticks]:
             t = time.perf_counter()
             model.los(uav, pd, mask)
             los_t.append(time.perf_counter() - t)
         run = (np.median(step_t[1:]), np.mean(step_t[1:]), np.percentile(step_t[1:], 95), step_t[0],
-               np.median(los_t[1:]))
+               np.median(los_t[1:]), cpu)
         if best is None or run[0] < best[0]:
             best = run
-    med, mean, p95, first, los_med = best
+    med, mean, p95, first, los_med, cpu = best
 
     # reference: ray-march every UAV link at 0.25 m steps, and the LoS mismatch against the fast path
     model.reset()
@@ -123,7 +125,7 @@ def main() -> None:
     print(f"  setup: city {t_city:.2f} s, radio model (LoS slope maps for {model.slopes.slopes.shape[0]} static "
           f"endpoints, {model.slopes.slopes.nbytes / 2**20:.0f} MiB) {t_build:.2f} s")
     print(f"  fast model, whole tick: median {med * 1e3:.3f} ms, mean {mean * 1e3:.3f} ms, p95 {p95 * 1e3:.3f} ms "
-          f"(first tick {first * 1e3:.2f} ms), over {args.ticks} ticks")
+          f"(first tick {first * 1e3:.2f} ms), over {args.ticks} ticks; CPU time {cpu * 1e3:.3f} ms per tick")
     print(f"    of which LoS: median {los_med * 1e3:.3f} ms")
     print(f"  reference ray-march (0.25 m) over all {n_links} links: median {ref_med * 1e3:.1f} ms per tick, "
           f"over {args.ref_ticks} ticks")
