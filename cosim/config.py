@@ -22,6 +22,8 @@ RASTER_SUFFIXES = (".tif", ".tiff", ".asc", ".npy")
 PATHLOSS_MODELS = ("UMa-AV", "UMi-AV", "RMa-AV")
 UAV_RULES = ("random",)
 RADIO_TYPES = ("GSM", "UMTS", "CDMA", "LTE", "NR")
+SUMO_DEMANDS = ("hold", "routes")
+SUMO_MODELS = ("striping", "nonInteracting")
 
 
 class _Table:
@@ -203,6 +205,8 @@ class SumoSpec:
     pd_min: int = 0
     pd_max: int = 50
     device_height_m: float = 1.5
+    demand: str = "hold"
+    model: str = "striping"
 
 
 @dataclass(frozen=True)
@@ -386,6 +390,8 @@ def load_scenario(path: str | os.PathLike[str]) -> Scenario:
         pd_min=t.integer("pd_min", d["pd_min"], lo=0, hi=100000),
         pd_max=t.integer("pd_max", d["pd_max"], lo=0, hi=100000),
         device_height_m=t.number("device_height_m", d["device_height_m"], lo=0.0, hi=10.0),
+        demand=t.string("demand", d["demand"], choices=SUMO_DEMANDS),
+        model=t.string("model", d["model"], choices=SUMO_MODELS),
     )
     if sumo.pd_max < sumo.pd_min:
         raise t.error("pd_max", f"expected pd_max >= pd_min ({sumo.pd_max} < {sumo.pd_min})")

@@ -68,6 +68,8 @@ BAD = [
      "expected a table"),
     ("deadline shorter than tick", lambda t: _edit(t, "t_end_s = 100.0", "t_end_s = 0.5"), "episode.t_end_s",
      "t_end_s >= tick_s"),
+    ("bad demand", lambda t: _edit(t, "pd_max = 20", 'pd_max = 20\ndemand = "flows"'), "sumo.demand",
+     "expected one of hold, routes"),
     ("list item type", lambda t: _edit(t, 'file = "cells.csv"', 'file = "cells.csv"\nmcc = [262, "x"]'),
      "base_stations.mcc[1]", "expected int"),
 ]

@@ -93,7 +93,7 @@ class UrbanConfig:
     feature_dim: int = 0
     reward: RewardWeights = field(default_factory=RewardWeights)
     radio: dict[str, Any] = field(default_factory=dict)  # RadioParams overrides (e.g. shadowing=True)
-    sumo_demand: str = "hold"
+    sumo_demand: str | None = None  # override the scenario's [sumo] demand ("hold" | "routes")
     # "black death" for libraries that need a fixed agent set (SuperSuit's vector envs): finished UAVs stay in
     # `agents` with zero observations and rewards, and every agent is terminated/truncated at the episode's end
     keep_finished: bool = False
@@ -215,7 +215,8 @@ class UrbanEnv(ParallelEnv):
         if self._session is None or self._session_map != name:
             if self._session is not None:
                 self._session.close()
-            self._session = PedestrianSession.from_scenario(sc, seed=ep_seed, demand=self.config.sumo_demand,
+            extra = {"demand": self.config.sumo_demand} if self.config.sumo_demand else {}
+            self._session = PedestrianSession.from_scenario(sc, seed=ep_seed, **extra,
                                                             ground_m=partial(ms.world.dsm.ground_at, outside=None))
             self._session_map = name
             pds = self._session.start(ep_seed)

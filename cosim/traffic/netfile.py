@@ -52,19 +52,7 @@ def check_well_formed(path: str | os.PathLike[str], what: str = "XML file") -> N
 
 def net_location(path: str | os.PathLike[str]) -> SumoNetLocation:
     """The ``<location>`` of a network, also for ``.net.xml.gz`` (see :class:`SumoNetLocation`)."""
-    p = Path(path)
-    if p.suffix != ".gz":
-        return SumoNetLocation.read(p)
-    try:
-        with open_xml(p) as fh:
-            for _ev, elem in ET.iterparse(fh, events=("start",)):
-                if elem.tag == "location":
-                    return _location_from(elem, p)
-                if elem.tag == "edge":
-                    break
-    except (ET.ParseError, OSError, EOFError) as exc:
-        raise DataError(f"not a valid SUMO network ({exc})", file=p) from None
-    raise DataError("no <location> element: not a SUMO network", file=p, field="location")
+    return SumoNetLocation.read(path)
 
 
 def _ped_allowed(allow: str | None, disallow: str | None) -> bool:
@@ -197,7 +185,7 @@ def pedestrian_network(path: str | os.PathLike[str], *, geometry: bool = False) 
                     cur_edge = None
                     elem.clear()
                 elif tag == "location" and location is None:
-                    location = _location_from(elem, p)
+                    location = SumoNetLocation.from_element(elem, p)
                 elif tag == "connection":
                     f, t = elem.get("from"), elem.get("to")
                     if f is not None and t is not None:
@@ -260,17 +248,6 @@ def pedestrian_network(path: str | os.PathLike[str], *, geometry: bool = False) 
     bbox = np.array([lane_box.get(e, nan4) for e in edges], dtype=np.float64).reshape(-1, 4)
     return PedestrianNetwork(str(p), edges, np.array([edge_len[e] for e in edges]), comp, bbox, has_wa,
                              sum(1 for k in kind.values() if k == "crossing"), location, geom)
-
-
-def _location_from(elem: ET.Element, p: Path) -> SumoNetLocation:
-    a = elem.attrib
-    try:
-        off = tuple(float(v) for v in a["netOffset"].split(","))
-        conv = tuple(float(v) for v in a["convBoundary"].split(","))
-        orig = tuple(float(v) for v in a.get("origBoundary", "0,0,0,0").split(","))
-    except (KeyError, ValueError) as exc:
-        raise DataError(f"bad <location> element: {exc}", file=p, field="location") from None
-    return SumoNetLocation(str(p), off, conv, orig, a.get("projParameter", "!"))  # type: ignore[arg-type]
 
 
 def strip_xml_header(path: str | os.PathLike[str]) -> None:

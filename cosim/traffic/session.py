@@ -191,7 +191,8 @@ class PedestrianSession:
         s = scenario.sumo
         gframe = GeoFrame(scenario.origin.lat, scenario.origin.lon, scenario.origin.alt_m)
         frame = SumoFrame(net_location(s.net), gframe, s.offset_m)
-        kw.setdefault("demand", getattr(s, "demand", "hold"))
+        kw.setdefault("demand", s.demand)
+        kw.setdefault("model", s.model)
         kw.setdefault("area", scenario.area.bounds)
         for key in ("pd_min", "pd_max", "device_height_m"):
             kw.setdefault(key, getattr(s, key))

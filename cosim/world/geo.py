@@ -9,6 +9,7 @@ Conversions to lon/lat, a raster's CRS and SUMO's net coordinates happen only at
 
 from __future__ import annotations
 
+import gzip
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from functools import cached_property
@@ -98,28 +99,42 @@ class SumoNetLocation:
 
     @classmethod
     def read(cls, path: str | Path) -> SumoNetLocation:
-        """Read the ``<location>`` element (streamed: the file is not parsed past it)."""
+        """Read the ``<location>`` element of a ``.net.xml`` or ``.net.xml.gz`` (streamed: the file is not
+        parsed past it)."""
         path = Path(path)
         try:
-            for _event, elem in ET.iterparse(path, events=("start",)):
-                if elem.tag == "location":
-                    a = elem.attrib
-                    try:
-                        off = tuple(float(v) for v in a["netOffset"].split(","))
-                        conv = tuple(float(v) for v in a["convBoundary"].split(","))
-                        orig = tuple(float(v) for v in a.get("origBoundary", "0,0,0,0").split(","))
-                    except (KeyError, ValueError) as exc:
-                        raise DataError(f"bad <location> element: {exc}", file=path, field="location") from None
-                    if len(off) != 2 or len(conv) != 4 or len(orig) != 4:
-                        raise DataError("bad <location> element: wrong number of values",
-                                        file=path, field="location")
-                    return cls(str(path), off, conv, orig, a.get("projParameter", "!"))  # type: ignore[arg-type]
-                if elem.tag == "edge":
-                    break
-        except ET.ParseError as exc:
-            raise DataError(f"not a valid SUMO network (XML error: {exc})", file=path) from None
+            source = gzip.open(path, "rb") if path.suffix == ".gz" else open(path, "rb")  # noqa: SIM115
         except OSError as exc:
             raise DataError(f"cannot read SUMO network: {exc.strerror}", file=path) from None
+        try:
+            with source:
+                return cls._read(path, source)
+        except (ET.ParseError, EOFError, gzip.BadGzipFile) as exc:
+            raise DataError(f"not a valid SUMO network (XML error: {exc})", file=path) from None
+        except OSError as exc:
+            raise DataError(f"cannot read SUMO network: {exc}", file=path) from None
+
+    @classmethod
+    def from_element(cls, elem: ET.Element, path: str | Path) -> SumoNetLocation:
+        """From a parsed ``<location>`` element of the network ``path``."""
+        a = elem.attrib
+        try:
+            off = tuple(float(v) for v in a["netOffset"].split(","))
+            conv = tuple(float(v) for v in a["convBoundary"].split(","))
+            orig = tuple(float(v) for v in a.get("origBoundary", "0,0,0,0").split(","))
+        except (KeyError, ValueError) as exc:
+            raise DataError(f"bad <location> element: {exc}", file=path, field="location") from None
+        if len(off) != 2 or len(conv) != 4 or len(orig) != 4:
+            raise DataError("bad <location> element: wrong number of values", file=path, field="location")
+        return cls(str(path), off, conv, orig, a.get("projParameter", "!"))  # type: ignore[arg-type]
+
+    @classmethod
+    def _read(cls, path: Path, source) -> SumoNetLocation:
+        for _event, elem in ET.iterparse(source, events=("start",)):
+            if elem.tag == "location":
+                return cls.from_element(elem, path)
+            if elem.tag == "edge":
+                break
         raise DataError("no <location> element: not a SUMO network", file=path, field="location")
 
 
