@@ -23,7 +23,7 @@ def _load(name_or_path: str | None):
     return load_world(load_scenario(resolve_scenario(name_or_path)))
 
 
-def summary_lines(world) -> list[str]:
+def summary_lines(world, n_gd: int | None = None) -> list[str]:
     """A human summary of a loaded world (used by ``scenario check`` and ``run``)."""
     sc = world.scenario
     dsm = world.dsm
@@ -32,7 +32,7 @@ def summary_lines(world) -> list[str]:
     heights = dsm.object_height_m[bmask]
     sites = world.sites
     gd = sc.ground_devices
-    gd_text = f"{gd.count} (random on open ground)" if gd.file is None else f"from {gd.file.name}"
+    gd_text = f"{gd.count} (random on open ground)" if gd.file is None else f"{n_gd} from {gd.file.name}"
     uav = sc.uavs
     tasks = f"random tasks, min trip {uav.min_trip_m:g} m" if uav.rule else "fixed tasks"
     uav_text = f"{uav.count} ({tasks})"
@@ -47,8 +47,9 @@ def summary_lines(world) -> list[str]:
         f"sites      {sites.n_sites} sites, {sites.n_antennas} sectors from {sc.base_stations.file.name} "
         f"({sites.stats['cells_used']} cells used, {sites.stats['skipped']} rows skipped)",
         f"GDs        {gd_text}",
-        f"PD routes  {len(sc.sumo.routes)} file(s) on {sc.sumo.net.name}; PDs held in "
-        f"[{sc.sumo.pd_min}, {sc.sumo.pd_max}]",
+        (f"PD routes  trip pool of {len(sc.sumo.routes)} file(s) on {sc.sumo.net.name}; PDs held in "
+         f"[{sc.sumo.pd_min}, {sc.sumo.pd_max}]" if sc.sumo.demand == "hold" else
+         f"PD routes  {len(sc.sumo.routes)} person file(s) replayed on {sc.sumo.net.name}"),
         f"UAVs       {uav_text}, altitude {uav.altitude_min_m:g}..{uav.altitude_max_m:g} m, type {uav.type}",
         f"episode    tick {sc.episode.tick_s:g} s, T_end {sc.episode.t_end_s:g} s, d_end {sc.episode.d_end_m:g} m",
         f"radio      {sc.radio.pathloss} at {sc.radio.carrier_ghz:g} GHz, {sc.radio.bandwidth_mhz:g} MHz, "
@@ -64,10 +65,10 @@ def cmd_scenario_check(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     world = _load(args.path)
     rng = np.random.default_rng(world.scenario.seed)
-    place_ground_devices(world, rng)
+    gds = place_ground_devices(world, rng)
     start, dest = uav_tasks(world, rng)
     _check_tasks(world, start, dest)
-    for line in summary_lines(world):
+    for line in summary_lines(world, len(gds)):
         print(line)
     print(f"ok         valid ({time.perf_counter() - t0:.2f} s)")
     return 0
@@ -98,7 +99,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     gds = place_ground_devices(world, rng)
     start, dest = uav_tasks(world, rng)
     _check_tasks(world, start, dest)
-    for line in summary_lines(world):
+    for line in summary_lines(world, len(gds)):
         print(line)
     print(f"seed       {seed}: {len(gds)} GDs placed, {len(start)} UAV tasks, "
           f"mean trip {np.mean(np.linalg.norm(dest[:, :2] - start[:, :2], axis=1)):.0f} m")
