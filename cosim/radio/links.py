@@ -19,8 +19,12 @@ def noise_dbm(bandwidth_hz: float, noise_figure_db: float = 0.0) -> float:
     return float(NOISE_DENSITY_DBM_HZ + 10.0 * np.log10(bandwidth_hz) + noise_figure_db)
 
 
+_LN10_10 = float(np.log(10.0) / 10.0)
+
+
 def dbm_to_mw(p_dbm: np.ndarray) -> np.ndarray:
-    return np.power(10.0, np.asarray(p_dbm, float) * 0.1)
+    """10^(p / 10)."""
+    return np.exp(np.asarray(p_dbm, float) * _LN10_10)
 
 
 def lin_to_db(x: np.ndarray) -> np.ndarray:
@@ -40,10 +44,10 @@ def serving_sinr(rx_dbm: np.ndarray, noise_dbm_: float) -> tuple[np.ndarray, np.
     """(serving index (n,), SINR (n,) linear) from received powers (n, n_ant): the strongest antenna
     serves, all others interfere (paper S_U-B, I_U-B, SINR_U-B)."""
     p = dbm_to_mw(rx_dbm)
-    serving = np.argmax(p, axis=-1)
-    s = np.take_along_axis(p, serving[..., None], axis=-1)[..., 0]
+    serving = p.argmax(axis=-1)
+    s = p.max(axis=-1)
     i = p.sum(axis=-1) - s
-    return serving, s / (np.maximum(i, 0.0) + dbm_to_mw(noise_dbm_))
+    return serving, s / (np.maximum(i, 0.0) + 10.0 ** (0.1 * noise_dbm_))
 
 
 def associate(rx_dbm: np.ndarray, active: np.ndarray, m: int) -> tuple[np.ndarray, np.ndarray]:
@@ -94,14 +98,14 @@ def iot_sinr(gain_db: np.ndarray, connected: np.ndarray, mask: np.ndarray, split
         return np.zeros(np.shape(connected)), np.zeros(n_uav)
     rows = np.arange(n_uav)[:, None]
     col = np.where(mask, connected, 0)
-    g_link = np.where(mask, g[rows, col], 0.0)
+    g_link = g[rows, col] * mask
     act = np.asarray(active, bool)
-    p_it = dbm_to_mw(iot_tx_dbm)
-    total = (g * act[None, :]).sum(axis=1) * p_it
-    own = (g_link * act[col] * mask).sum(axis=1) * p_it
+    p_it = 10.0 ** (0.1 * iot_tx_dbm)
+    total = (g @ act.astype(float)) * p_it
+    own = (g_link * act[col]).sum(axis=1) * p_it
     interference = np.maximum(total - own, 0.0)
-    signal = np.asarray(split, float) * dbm_to_mw(uav_tx_dbm) * g_link
-    sinr = np.where(mask, signal / (interference + dbm_to_mw(noise_dbm_))[:, None], 0.0)
+    scale = (10.0 ** (0.1 * uav_tx_dbm)) / (interference + 10.0 ** (0.1 * noise_dbm_))
+    sinr = np.asarray(split, float) * g_link * scale[:, None]
     return sinr, interference
 
 

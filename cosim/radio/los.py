@@ -16,9 +16,20 @@ on its roof, a device under a canopy), cells off the grid are open, vertical seg
 
 from __future__ import annotations
 
+import hashlib
+from pathlib import Path
+
 import numpy as np
 
 from cosim.world.dsm import DSM
+
+
+def dsm_key(dsm: DSM) -> str:
+    """A digest of a DSM's surface and geometry (to tie cached LoS maps to it)."""
+    h = hashlib.blake2b(digest_size=16)
+    h.update(np.ascontiguousarray(dsm.surface_m, np.float32).tobytes())
+    h.update(np.array([dsm.x0_m, dsm.y0_m, dsm.res_m, *dsm.shape], float).tobytes())
+    return h.hexdigest()
 
 
 def _grid_coords(dsm: DSM, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -480,6 +491,30 @@ class SlopeMap:
             np.minimum.at(self._best, cell, off)
             sel = off <= self._best[cell]
             out[cell[sel]] = val[sel]
+
+    def save(self, path: str | Path) -> None:
+        """Write the maps to an ``.npz`` (reload with :meth:`load` for the same DSM)."""
+        np.savez(path, slopes=self.slopes, endpoints=self.endpoints_m, block=np.array(self._block_idx),
+                 dsm_key=np.array(dsm_key(self.dsm)), assign=np.array(self.assign))
+
+    @classmethod
+    def load(cls, path: str | Path, dsm: DSM) -> SlopeMap:
+        """Maps saved by :meth:`save`; ValueError if they were built on another DSM."""
+        with np.load(path, allow_pickle=False) as z:
+            if str(z["dsm_key"]) != dsm_key(dsm):
+                raise ValueError(f"{path}: slope maps were built on another DSM")
+            self = cls.__new__(cls)
+            self.dsm = dsm
+            self.assign = str(z["assign"])
+            self.endpoints_m = z["endpoints"].astype(float)
+            self.iy0, self.iy1, self.ix0, self.ix1 = (int(v) for v in z["block"])
+            self.shape = (self.iy1 - self.iy0, self.ix1 - self.ix0)
+            self.slopes = z["slopes"]
+        return self
+
+    @property
+    def _block_idx(self) -> tuple[int, int, int, int]:
+        return self.iy0, self.iy1, self.ix0, self.ix1
 
     def los(self, points_m: np.ndarray, d2d_m: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(LoS (n_pt, n_e) bool, inside (n_pt,) bool) from every endpoint to every point.

@@ -220,17 +220,17 @@ class RadioModel:
         p = self.params
         sinr, interf = iot_sinr(g_dev, conn, cmask, delta, active, p.uav_tx_power_dbm, p.iot_tx_power_dbm,
                                 self.noise_dbm)
-        cap = np.where(cmask, capacity_bps(sinr, p.bandwidth_hz), 0.0)
+        cap = capacity_bps(sinr, p.bandwidth_hz)  # 0 on unused slots (their SINR is 0)
         if self.n_dev == 0:
             pl_dev = np.full((len(conn), 1), np.nan)
         col = np.where(cmask, conn, 0)
         rows = np.arange(len(conn))[:, None]
         types = self.services.types if self.n_dev else np.zeros(1, np.int64)
         service = np.where(cmask, types[col], -1)
-        qos = np.where(cmask, self.services.utility(cap, col), 0.0) if self.n_dev else np.zeros(cap.shape)
+        qos = self.services.utility(cap, col) * cmask if self.n_dev else np.zeros(cap.shape)
         return RadioTick(**rest, connected=conn, connected_mask=cmask, split=delta,
                          link_pathloss_db=np.where(cmask, pl_dev[rows, col], np.nan),
-                         link_sinr_db=np.where(cmask, lin_to_db(sinr), -np.inf), capacity_bps=cap,
+                         link_sinr_db=lin_to_db(sinr), capacity_bps=cap,
                          service=service, qos=qos, interference_dbm=lin_to_db(interf))
 
     def with_split(self, tick: RadioTick, split: np.ndarray) -> RadioTick:
@@ -256,13 +256,16 @@ class RadioModel:
         self._last_uav, self._last_pd = uav.copy(), pd.copy()
         return self._shadow.step(moved, shadow_sigma_db(h_ut[:, None], los, self.params.pathloss))
 
+    def comm_power_w(self, tick: RadioTick) -> np.ndarray:
+        """(n_uav,) the paper's Pw_ut + Pw_ur for the energy model: the transmit power used (sum of the
+        split times Pw_ut) plus the received signal power of the serving BS, in W."""
+        p = self.params
+        tx = tick.split.sum(axis=1) * 10.0 ** (0.1 * p.uav_tx_power_dbm) * 1e-3
+        rx = dbm_to_mw(tick.bs_rx_dbm.max(axis=1)) * 1e-3
+        return tx + rx
+
     def reset(self) -> None:
         """Forget per-link caches (LoS witnesses, shadowing state), e.g. at an episode start."""
         self._witness = None
         self._shadow = None
         self._last_uav = self._last_pd = None
-
-
-def received_power_mw(rx_dbm: np.ndarray) -> np.ndarray:
-    """Convenience: dBm to mW (for energy bookkeeping of received power)."""
-    return dbm_to_mw(rx_dbm)

@@ -130,3 +130,16 @@ def test_marcher_symmetric(city, xy, za, zb):
     b = np.array([[xy[2], xy[3], zb]])
     m = SegmentMarcher(city)
     assert m.los(a, b)[0] == m.los(b, a)[0]
+
+
+def test_slope_map_save_load(city, tmp_path, wall):
+    rng = np.random.default_rng(5)
+    ends = open_points(rng, city, 2, 1.0)
+    sm = SlopeMap(city, ends, region_m=(10.0, 20.0, 200.0, 290.0))
+    sm.save(tmp_path / "maps.npz")
+    back = SlopeMap.load(tmp_path / "maps.npz", city)
+    uav = _uavs(rng, 100, 0.0, 300.0)
+    for x, y in zip(sm.los(uav), back.los(uav), strict=True):
+        np.testing.assert_array_equal(x, y)
+    with pytest.raises(ValueError, match="another DSM"):
+        SlopeMap.load(tmp_path / "maps.npz", wall)
