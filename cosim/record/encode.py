@@ -314,7 +314,7 @@ class TickEncoder:
         out.append((rt.SCENE_UAVS, self._uavs.SerializeToString()))
 
         links = SceneUpdate()
-        gd = tick.gd_xyz
+        dev_xyz = np.concatenate([tick.gd_xyz, tick.pd_xyz]) if tick.pd_xyz.size else tick.gd_xyz
         ant = self.antenna_xyz
         serving = tick.serving_antenna.tolist()
         sinr = tick.sinr_ub_db.tolist()
@@ -324,7 +324,7 @@ class TickEncoder:
             e.frame_id = WORLD
             e.id = f"links_{i}"
             px, py, pz = pos[i]
-            devs = gd[tick.link_dev[i][tick.link_mask[i]]].tolist()
+            devs = dev_xyz[tick.link_dev[i][tick.link_mask[i]]].tolist()
             if devs:
                 ln = e.lines.add(type=LinePrimitive.LINE_LIST, thickness=2.0, scale_invariant=True)
                 ln.pose.orientation.w = 1.0

@@ -55,7 +55,7 @@ UAV_STATE = _header("cosim.UavState", "Per-UAV kinematic and energy state; index
 RADIO_LINKS = _header("cosim.RadioLinks", "UAV-BS and UAV-device links; arrays (n,) or (n, m)", {
     "serving_antenna": _vec({"type": "integer"}, "(n,) serving BS antenna (site-major), -1 = none"),
     "sinr_ub_db": _vec(_num("dB"), "(n,) UAV-BS SINR, dB"),
-    "link_dev": _vec(_vec({"type": "integer"}, "slots"), "(n, m) device index (into the GD list) per slot"),
+    "link_dev": _vec(_vec({"type": "integer"}, "slots"), "(n, m) device per slot: GD row, or number of GDs + PD row"),
     "link_mask": _vec(_vec({"type": "boolean"}, "slots"), "(n, m) slot in use"),
     "link_capacity_bps": _vec(_vec(_num("bit/s"), "slots"), "(n, m) link capacity, bit/s"),
     "power_split": _vec(_vec(_num("fraction"), "slots"), "(n, m) share of the UAV's transmit power"),

@@ -81,7 +81,7 @@ class TickRecord:
     gd_xyz: np.ndarray  # (g, 3) m
     serving_antenna: np.ndarray  # (n,) int, antenna index (site-major; -1 = none)
     sinr_ub_db: np.ndarray  # (n,) UAV-BS SINR, dB
-    link_dev: np.ndarray  # (n, m) int, index into gd_xyz of the device on each slot
+    link_dev: np.ndarray  # (n, m) int, device on each slot: row of gd_xyz, or g + row of pd_xyz
     link_mask: np.ndarray  # (n, m) bool, slot in use
     link_capacity_bps: np.ndarray  # (n, m) capacity of the UAV-device link, bit/s
     power_split: np.ndarray  # (n, m) fraction of the UAV's transmit power per slot
@@ -136,10 +136,11 @@ class TickRecord:
         if out.pd_ids.size and (out.pd_ids.min() < 0 or out.pd_ids.max() >= 2**32):
             raise ValueError("pd_ids: expected ids in [0, 2**32)")
         used = link_dev[out.link_mask]
-        bad = used[(used < 0) | (used >= out.gd_xyz.shape[0])]
+        n_dev = out.gd_xyz.shape[0] + out.pd_xyz.shape[0]
+        bad = used[(used < 0) | (used >= n_dev)]
         if bad.size:
-            raise ValueError(f"link_dev: a used slot names device {int(bad[0])}, outside gd_xyz "
-                             f"(0..{out.gd_xyz.shape[0] - 1})")
+            raise ValueError(f"link_dev: a used slot names device {int(bad[0])}, outside the GDs + PDs "
+                             f"(0..{n_dev - 1})")
         return out
 
     def equals(self, other: TickRecord) -> bool:
