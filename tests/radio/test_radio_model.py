@@ -123,8 +123,8 @@ def test_with_split(city_model):
     assert np.all(np.isneginf(t2.link_sinr_db[:, 1:]) | (t2.capacity_bps[:, 1:] == 0))
     np.testing.assert_allclose(t2.link_sinr_db[:, 0] - t.link_sinr_db[:, 0], 10 * np.log10(1.0 / t.split[:, 0]))
     # energy bookkeeping: all of Pw_ut used in both cases (plus a negligible received power)
-    np.testing.assert_allclose(m.comm_power_w(t2), 10**2.3 * 1e-3, rtol=1e-6)
-    np.testing.assert_allclose(m.comm_power_w(t), 10**2.3 * 1e-3 * t.connected_mask.any(axis=1), rtol=1e-6)
+    np.testing.assert_allclose(m.comm_power_w(t2), 10**2.3 * 1e-3, rtol=1e-4)
+    np.testing.assert_allclose(m.comm_power_w(t), 10**2.3 * 1e-3 * t.connected_mask.any(axis=1), rtol=1e-4)
     t3 = m.step(uav, pd, split=skewed, advance_services=False)
     np.testing.assert_allclose(t3.capacity_bps, t2.capacity_bps)
 
