@@ -355,12 +355,17 @@ class SlopeMap:
 
     ``slopes`` is (n_e, ny_r, nx_r) float32: LoS from e to a point p in the block is
     ``z_p > z_e + D_h(e, p) * slopes[e, cell(p)]`` (D_h horizontal distance). Cells are filled by
-    marching rays from e to the centres of all border cells of the block (viewshed "R2" sweep),
-    each cell taking the largest slope of the rays that cross its centre column.
+    marching rays from e to the centres of all border cells of the block (viewshed "R2" sweep);
+    each cell takes the value of the ray passing closest to its centre (``assign="centre"``) or,
+    conservatively, the largest over the rays crossing it (``"max"``). Cells are tested like
+    :class:`SegmentMarcher` does (each against its own part of a column run); the target's own cell
+    is not tested. ``dtype=np.float16`` halves the memory (2 bytes a cell and endpoint).
     """
 
     def __init__(self, dsm: DSM, endpoints_m: np.ndarray, region_m: tuple[float, float, float, float] | None = None,
                  dtype: type = np.float32, assign: str = "centre"):
+        if assign not in ("centre", "max"):
+            raise ValueError(f"assign must be 'centre' or 'max', got {assign!r}")
         self.dsm = dsm
         self.assign = assign
         self.endpoints_m = np.asarray(endpoints_m, float).reshape(-1, 3)

@@ -102,6 +102,10 @@ def test_slope_maps_agree_with_reference(city):
     ref = los_reference(city, a, b).reshape(len(uav), len(ends))
     assert 0.02 < ref.mean() < 0.98
     assert np.mean(fast != ref) <= MAX_MISMATCH
+    half = SlopeMap(city, ends, dtype=np.float16)
+    assert half.slopes.nbytes == sm.slopes.nbytes // 2
+    assert np.mean(half.los(uav)[0] != ref) <= MAX_MISMATCH
+    assert np.mean(SlopeMap(city, ends, assign="max").los(uav)[0] != ref) <= MAX_MISMATCH
     # a sub-region map gives the same answers inside it and says which points are off it
     sub = SlopeMap(city, ends, region_m=(50.0, 60.0, 250.0, 240.0))
     got, ins = sub.los(uav)
