@@ -87,23 +87,84 @@ def _check_tasks(world, start, dest) -> None:
                                 file=world.scenario.path, field=f"uavs.{what}[{i}]")
 
 
+def _default_policy() -> str | None:
+    """The shipped checkpoint for the bundled maps, if present (else the direct baseline)."""
+    from pathlib import Path
+
+    for cand in (Path.cwd() / "checkpoints" / "pan-eac.pt", Path(__file__).resolve().parent.parent / "checkpoints"
+                 / "pan-eac.pt"):
+        if cand.is_file():
+            return str(cand)
+    return None
+
+
 def cmd_run(args: argparse.Namespace) -> int:
-    import numpy as np
+    from pathlib import Path
 
-    from cosim.world.world import place_ground_devices, uav_tasks
+    from cosim.config import load_scenario, resolve_scenario
+    from cosim.loop import CoSimulation, RunConfig
+    from cosim.mavlink import Signing
 
-    world = _load(args.scenario)
-    sc = world.scenario
+    if args.ticks is not None and args.ticks < 1:
+        raise CosimError(f"expected a number of ticks >= 1, got {args.ticks}", field="--ticks")
+    if args.realtime < 0:
+        raise CosimError(f"expected a factor >= 0, got {args.realtime}", field="--realtime")
+    sc = load_scenario(resolve_scenario(args.scenario))
     seed = sc.seed if args.seed is None else args.seed
-    rng = np.random.default_rng(seed)
-    gds = place_ground_devices(world, rng)
-    start, dest = uav_tasks(world, rng)
-    _check_tasks(world, start, dest)
-    for line in summary_lines(world, len(gds)):
-        print(line)
-    print(f"seed       {seed}: {len(gds)} GDs placed, {len(start)} UAV tasks, "
-          f"mean trip {np.mean(np.linalg.norm(dest[:, :2] - start[:, :2], axis=1)):.0f} m")
+    out = None if args.no_record else Path(args.out or f"runs/{sc.name}-seed{seed}.mcap")
+    signing = None
+    if args.mavlink_signing_key_file:
+        signing = Signing.from_file(args.mavlink_signing_key_file)
+    elif args.mavlink_signing_passphrase:
+        signing = Signing.from_passphrase(args.mavlink_signing_passphrase)
+    policy = args.policy if args.policy is not None else _default_policy()
+    cfg = RunConfig(scenario=str(sc.path), policy=policy, seed=seed, ticks=args.ticks, realtime=args.realtime,
+                    mavlink_udp=not args.no_mavlink_udp, endpoints=tuple(args.mavlink) if args.mavlink else None,
+                    sysid_base=args.mavlink_sysid_base, allow_remote=args.mavlink_allow_remote, signing=signing,
+                    out=out)
+    progress = _Progress(sc.episode.t_end_s / sc.episode.tick_s if args.ticks is None else args.ticks,
+                         enabled=not args.quiet)
+    from cosim.record import install_signal_handlers
+
+    with CoSimulation(cfg) as sim:
+        restore = install_signal_handlers(sim.recorder) if sim.recorder is not None else None
+        try:
+            print(f"cosim run: {sc.name}, seed {seed}, policy {getattr(sim.policy, 'name', policy)}, "
+                  f"{sim.env.n_uav} UAVs; MAVLink "
+                  + (", ".join(f"{e}" for e in sim.fleet.transports if e != "policy") or "in-process only")
+                  + (f"; recording to {out}" if out else ""), flush=True)
+            summary = sim.run(on_tick=progress.update)
+        finally:
+            progress.close()
+            if restore is not None:
+                restore()
+    for row in summary.table():
+        print(row)
+    if out is not None:
+        print(f"recorded {out} ({out.stat().st_size / 1e6:.1f} MB)")
     return 0
+
+
+class _Progress:
+    """A one-line progress bar on stderr (only on a terminal)."""
+
+    def __init__(self, total: float, enabled: bool = True):
+        self.total = max(int(total), 1)
+        self.enabled = enabled and sys.stderr.isatty()
+        self.t0 = time.perf_counter()
+
+    def update(self, sim) -> None:
+        if not self.enabled or sim.tick % 5:
+            return
+        frac = min(sim.tick / self.total, 1.0)
+        bar = "#" * int(30 * frac)
+        rate = sim.tick / max(time.perf_counter() - self.t0, 1e-9)
+        print(f"\r[{bar:<30}] {sim.tick}/{self.total} ticks, {rate:.0f} ticks/s, "
+              f"{len(sim.env.agents)} UAVs flying", end="", file=sys.stderr, flush=True)
+
+    def close(self) -> None:
+        if self.enabled:
+            print(file=sys.stderr)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -115,9 +176,28 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="verb", metavar="VERB")
     sub.required = True
 
-    p = sub.add_parser("run", help="run a scenario headless", description="Run a scenario headless.")
+    p = sub.add_parser("run", help="run a scenario headless (SUMO + radio + policy + MAVLink + MCAP)",
+                       description="Run the co-simulation headless: SUMO pedestrians, the radio model, the policy "
+                                   "commanding the UAVs through MAVLink, every tick recorded to MCAP.")
     _add_scenario_arg(p)
+    p.add_argument("--policy", default=None, metavar="CKPT|direct",
+                   help="policy checkpoint (default: the shipped checkpoints/pan-eac.pt, else the direct baseline)")
     p.add_argument("--seed", type=int, default=None, help="run seed (default: the scenario's seed)")
+    p.add_argument("--ticks", type=int, default=None, help="stop after N ticks (default: the whole episode)")
+    p.add_argument("--realtime", type=float, default=0.0, metavar="FACTOR",
+                   help="pace to FACTOR x real time (default 0: as fast as possible)")
+    p.add_argument("--out", default=None, metavar="FILE.mcap",
+                   help="MCAP output (default runs/<scenario>-seed<S>.mcap)")
+    p.add_argument("--no-record", action="store_true", help="do not write an MCAP file")
+    p.add_argument("--mavlink", action="append", default=None, metavar="NAME=udpout:HOST:PORT",
+                   help="a MAVLink UDP endpoint (repeatable; default gcs=udpout:127.0.0.1:14550 and "
+                        "api=udpout:127.0.0.1:14540)")
+    p.add_argument("--no-mavlink-udp", action="store_true", help="in-process MAVLink only (no UDP endpoints)")
+    p.add_argument("--mavlink-sysid-base", type=int, default=1, help="sysid of uav_0 (default 1)")
+    p.add_argument("--mavlink-allow-remote", action="store_true", help="allow endpoints beyond loopback")
+    p.add_argument("--mavlink-signing-passphrase", default=None, help="MAVLink 2 signing key from a passphrase")
+    p.add_argument("--mavlink-signing-key-file", default=None, help="MAVLink 2 signing key file (32 bytes)")
+    p.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("scenario", help="check or build scenarios", description="Check or build scenarios.")
@@ -132,8 +212,43 @@ def build_parser() -> argparse.ArgumentParser:
     from cosim.traffic import build_cli
 
     build_cli.register(ssub)
-    record_cli.register(sub)
+    q = record_cli.register(sub)["replay"]
+    q.add_argument("--verify", action="store_true",
+                   help="re-simulate from the recorded scenario, seed and policy; report whether every step matches")
+    q.add_argument("--mavlink", action="append", default=None, metavar="NAME=udpout:HOST:PORT",
+                   help="re-emit the recorded vehicles as live MAVLink on this endpoint (repeatable; paced at "
+                        "--rate, default 1)")
+    q.set_defaults(func=cmd_replay)
     return parser
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from cosim.record import cli as record_cli
+
+    if args.verify:
+        from cosim.loop import verify_log
+
+        rep = verify_log(args.file)
+        if rep.ok:
+            print(f"verify     OK: all {rep.ticks} recorded ticks match the re-simulation")
+            return 0
+        print(f"verify     MISMATCH at step {rep.first_mismatch} ({rep.matched}/{rep.ticks} ticks matched); "
+              f"fields: {', '.join(rep.fields)}")
+        return 1
+    sink = None
+    if args.mavlink:
+        from cosim.loop import MavlinkReplay
+        from cosim.record import LogReader
+
+        with LogReader(args.file) as r:
+            frame = r.frame()
+        sink = MavlinkReplay(frame, args.mavlink)
+        args.replay_tick_sinks = [*args.replay_tick_sinks, sink]
+    try:
+        return record_cli.cmd_replay(args)
+    finally:
+        if sink is not None:
+            sink.close()
 
 
 def main(argv: Sequence[str] | None = None) -> int:

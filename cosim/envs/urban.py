@@ -249,23 +249,28 @@ class UrbanEnv(ParallelEnv):
         return obs, infos
 
     def step(self, actions: dict[str, np.ndarray]):
+        vel, split = self.decode_actions(actions)
+        return self._advance(vel, split, self.current.scenario.episode.tick_s)
+
+    def decode_actions(self, actions: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        """Normalised actions -> (velocity (n, 3) m/s ENU, power split (n, m)) as :meth:`step` applies them."""
         if not self.agents:
             raise ActionError("step() called on a finished episode: call reset() first")
-        cfg = self.config
-        sc = self.current.scenario
-        dt = sc.episode.tick_s
         act = self._decode(actions)
         # velocity: per-axis scaling, then cap the horizontal speed
         vxy, vz = self._vmax()
         vel = clip_velocity(act[:, :3] * np.array([vxy, vxy, vz]), vxy, vz)
         vel[~self.alive] = 0.0
         # power split over the connected slots, strongest first (softmax, sum = epsilon)
-        logits = np.where(self.radio_tick.connected_mask, cfg.logit_scale * act[:, 3:], -np.inf)
+        logits = np.where(self.radio_tick.connected_mask, self.config.logit_scale * act[:, 3:], -np.inf)
         split = _masked_softmax(logits) * self.current.params.power_budget
-        return self._advance(vel, split, dt)
+        return vel, split
 
     def apply(self, vel_enu: np.ndarray, split: np.ndarray):
-        """Step with a velocity (n, 3) m/s and a power split (n, m) given directly (the MAVLink path)."""
+        """Step with a velocity (n, 3) m/s and a power split (n, m) given directly (the MAVLink path):
+        the velocity is clipped to the limits, the split is used on the connected slots as given."""
+        if not self.agents:
+            raise ActionError("apply() called on a finished episode: call reset() first")
         vel = np.asarray(vel_enu, float).reshape(self.n_uav, 3)
         if not np.isfinite(vel).all():
             raise ActionError("velocity setpoints must be finite")

@@ -1,0 +1,362 @@
+"""The co-simulation loop: SUMO + radio (the env) + policy + MAVLink vehicles + MCAP recorder.
+
+Per tick (see docs/ARCHITECTURE.md):
+
+1. the policy maps each UAV's observation (and the env's entity sets) to a normalised action;
+2. the env decodes it into a velocity and a power split, which the policy's companion link encodes as
+   MAVLink (SET_POSITION_TARGET_LOCAL_NED + the TUNNEL power split) to the vehicles;
+3. the fleet reads every link (the policy's in-process link and the UDP endpoints of outside tools),
+   decodes, applies PX4's mode rules and reports per UAV the velocity to fly and who commands it;
+4. the env applies exactly that (``UrbanEnv.apply``): SUMO steps, radio links, energy, rewards;
+5. the fleet publishes the new state as telemetry; the tick and every MAVLink frame go to the MCAP file.
+
+With only the in-process link the run is deterministic: the same seed gives the same recording.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from cosim import __version__
+from cosim.envs.urban import UrbanConfig, UrbanEnv
+
+
+class Policy(Protocol):
+    """Anything that flies the UAVs: observations (n, obs_dim) + entity sets -> actions (n, 3 + m) in [-1, 1]."""
+
+    name: str
+
+    def act(self, obs: np.ndarray, entities: dict[str, dict[str, np.ndarray]]) -> np.ndarray: ...
+
+
+class DirectPolicy:
+    """Baseline controller: fly straight at the destination at full speed, equal power split.
+
+    It knows nothing of buildings, other UAVs or the radio map: a reference point, not a learned policy.
+    """
+
+    name = "direct"
+
+    def __init__(self, env: UrbanEnv):
+        self.env = env
+
+    def act(self, obs: np.ndarray, entities: dict[str, dict[str, np.ndarray]]) -> np.ndarray:
+        u = entities["uav"]
+        d = u["dest"] - u["xyz"]
+        vxy, vz = self.env._vmax()
+        a = np.zeros((len(d), 3 + self.env.m), np.float32)
+        a[:, :3] = np.clip(d / np.array([vxy, vxy, vz]), -1.0, 1.0)
+        return a
+
+
+def load_policy(spec: str | None, env: UrbanEnv) -> tuple[Any, str]:
+    """``"direct"``, or a checkpoint path -> (policy, sha256 of the checkpoint or "")."""
+    if spec in (None, "", "direct"):
+        return DirectPolicy(env), ""
+    from cosim.errors import CosimError
+
+    path = Path(spec)
+    if not path.is_file():
+        raise CosimError("policy checkpoint not found", file=path, field="--policy")
+    from cosim.fmeac.policy import Policy as FmeacPolicy
+
+    digest = hashlib.sha256(path.read_bytes()).hexdigest()
+    return FmeacPolicy.load(path, env=env), digest
+
+
+@dataclass
+class RunConfig:
+    """What ``cosim run`` runs."""
+
+    scenario: str | None = None
+    policy: str | None = None
+    seed: int | None = None
+    ticks: int | None = None  # default: the whole episode (until T_end or every UAV finished)
+    realtime: float = 0.0  # 0 = as fast as possible; 1 = real time; 2 = twice as fast
+    mavlink_udp: bool = True
+    endpoints: tuple[str, ...] | None = None  # default cosim.mavlink.DEFAULT_ENDPOINTS
+    sysid_base: int = 1
+    allow_remote: bool = False
+    signing: Any = None  # cosim.mavlink.Signing
+    out: Path | None = None  # MCAP file; None = no recording
+    env_config: UrbanConfig = field(default_factory=UrbanConfig)
+
+
+@dataclass
+class RunSummary:
+    scenario: str
+    seed: int
+    ticks: int
+    sim_s: float
+    wall_s: float
+    outcome: list[str]
+    completion_time_s: list[float | None]
+    energy_j: list[float]
+    mean_qos: list[float]
+    controllers: list[str]
+    out: Path | None
+    mavlink_stats: dict[str, dict[str, int]]
+    metrics: dict[str, Any]
+
+    def table(self) -> list[str]:
+        """Per-UAV rows and totals, for the terminal."""
+        rows = [f"{'UAV':<6} {'outcome':<15} {'arrived':<8} {'time s':>7} {'energy kJ':>10} {'mean QoS':>9} "
+                f"{'control':<9}"]
+        for i, o in enumerate(self.outcome):
+            t = self.completion_time_s[i]
+            rows.append(f"uav_{i:<2} {o:<15} {'yes' if o == 'arrived' else 'no':<8} "
+                        f"{'-' if t is None else f'{t:.0f}':>7} {self.energy_j[i] / 1e3:>10.2f} "
+                        f"{self.mean_qos[i]:>9.3f} {self.controllers[i]:<9}")
+        n_ok = sum(o == "arrived" for o in self.outcome)
+        rows.append(f"total: {n_ok}/{len(self.outcome)} arrived, {sum(self.energy_j) / 1e3:.1f} kJ, "
+                    f"mean QoS {self.metrics['mean_qos']:.3f}; {self.ticks} ticks = {self.sim_s:.0f} s simulated "
+                    f"in {self.wall_s:.1f} s wall ({self.ticks / max(self.wall_s, 1e-9):.0f} ticks/s)")
+        return rows
+
+
+def _pkg_versions() -> dict[str, str]:
+    out = {"cosim": __version__}
+    for name in ("numpy", "torch", "libsumo", "eclipse-sumo", "pymavlink", "mcap"):
+        with contextlib.suppress(PackageNotFoundError):
+            out[name] = version(name)
+    return out
+
+
+class CoSimulation:
+    """One run: env + policy + MAVLink fleet + recorder (see the module doc). Use as a context manager."""
+
+    def __init__(self, cfg: RunConfig):
+        from cosim.mavlink import DEFAULT_ENDPOINTS, Fleet
+
+        self.cfg = cfg
+        self.env = UrbanEnv(cfg.scenario or "city-0", config=cfg.env_config)
+        sc = self.env.current.scenario
+        self.seed = sc.seed if cfg.seed is None else int(cfg.seed)
+        self.obs, _ = self.env.reset(seed=self.seed, options={"map": self.env.map_names[0]})
+        self.policy, self.policy_hash = load_policy(cfg.policy, self.env)
+        endpoints = (cfg.endpoints if cfg.endpoints is not None else DEFAULT_ENDPOINTS) if cfg.mavlink_udp else ()
+        self.fleet = Fleet(self.env.current.world.frame, self.env.pos.copy(), sysid_base=cfg.sysid_base,
+                           endpoints=endpoints, signing=cfg.signing, n_power=self.env.m,
+                           allow_remote=cfg.allow_remote)
+        self.link = self.fleet.policy_link()
+        self._publish()
+        engaged = self.link.engage()
+        if not np.all(engaged):
+            raise RuntimeError(f"vehicles refused OFFBOARD at start: {np.nonzero(~engaged)[0].tolist()}")
+        self.recorder = None
+        if cfg.out is not None:
+            self.recorder = self._open_recorder(cfg.out)
+        self.tick = 0
+        self._ids: dict[str, int] = {}
+
+    # -- set-up ---------------------------------------------------------------------------------
+    def _open_recorder(self, out: Path):
+        from cosim.record import Recorder
+        from cosim.record.scene import static_scene_from_world
+
+        env = self.env
+        ms = env.current
+        static = static_scene_from_world(ms.world, ms.gd_xyz, env.pos.copy(), env.dest.copy())
+        meta = {
+            "cosim.run": {"scenario": ms.scenario.name, "scenario_path": str(ms.scenario.path), "seed": str(self.seed),
+                          "policy": getattr(self.policy, "name", "policy"), "policy_sha256": self.policy_hash,
+                          "policy_spec": self.cfg.policy or "direct",
+                          "episode_seed": str(env.episode_seed), "tick_s": str(ms.scenario.episode.tick_s)},
+            "cosim.versions": _pkg_versions(),
+        }
+        attachments = [("scenario.toml", "application/toml", ms.scenario.path.read_bytes())]
+        out.parent.mkdir(parents=True, exist_ok=True)
+        return Recorder(out, frame=ms.world.frame, static=static, metadata=meta, attachments=attachments)
+
+    def _publish(self) -> None:
+        env = self.env
+        ground = env.current.world.dsm.ground_at(env.pos[:, 0], env.pos[:, 1], outside=None)
+        self.fleet.publish_state(env.t_s, env.pos, env.vel, env.energy.soc, ground_z_m=ground)
+
+    # -- the loop -------------------------------------------------------------------------------
+    def step(self) -> bool:
+        """One tick; returns False when the episode is over."""
+        env = self.env
+        if not env.agents:
+            return False
+        n = env.n_uav
+        obs = np.zeros((n, env.obs_dim), np.float32)
+        for a, o in self.obs.items():
+            obs[env._index[a]] = o
+        action = np.asarray(self.policy.act(obs, env.entities()), np.float32).reshape(n, 3 + env.m)
+        vel, split = env.decode_actions({a: action[env._index[a]] for a in env.agents})
+        self.link.send_actions(vel, split)
+        self.fleet.poll()
+        cmds = self.fleet.commands()
+        # the vehicles' decoded commands are what the env applies; the split only comes from the policy link
+        self.obs, rewards, _, _, infos = env.apply(cmds.vel_enu, cmds.power_split)
+        self._publish()
+        self.fleet.poll()  # send the telemetry of the new state
+        self.last_record = self.tick_record(action, rewards, infos, cmds)
+        if self.recorder is not None:
+            self.recorder.write_tick(self.last_record)
+            for fr in self.fleet.drain_frames():
+                direction = "to_uav" if fr.direction == "in" else "from_uav"
+                self.recorder.write_mavlink(env.t_s, direction, fr.sysid, fr.data)
+        else:
+            self.fleet.drain_frames()
+        self.tick += 1
+        return bool(env.agents)
+
+    def tick_record(self, action: np.ndarray, rewards: dict, infos: dict, cmds):
+        """The :class:`cosim.record.TickRecord` of the tick just simulated."""
+        from cosim.record import TickRecord
+
+        env = self.env
+        tick = env.radio_tick
+        pds = env._pds
+        slots = np.nonzero(pds.mask)[0]
+        ids = np.array([self._ids.setdefault(pds.ids[s], len(self._ids)) for s in slots], np.int64)
+        n_gd = len(env.current.gd_xyz)
+        # device index in the radio model: GDs, then PD slots; in the record: GDs, then the present PDs in order
+        dev_map = np.full(n_gd + len(pds.mask), -1, np.int64)
+        dev_map[:n_gd] = np.arange(n_gd)
+        dev_map[n_gd + slots] = n_gd + np.arange(len(slots))
+        link_dev = np.where(tick.connected_mask, dev_map[np.where(tick.connected_mask, tick.connected, 0)], -1)
+        r = np.zeros(env.n_uav)
+        r_hat = np.zeros(env.n_uav)
+        for a, v in rewards.items():
+            r[env._index[a]] = v
+            r_hat[env._index[a]] = infos[a]["reward_secondary"]
+        modes = np.array([m if env.alive[i] else env.metrics.outcome[i].upper() for i, m in enumerate(cmds.mode)],
+                         dtype=object)
+        rec = TickRecord(
+            t_s=env.t_s, step=self.tick, uav_pos=env.pos, uav_vel=env.vel, uav_battery_frac=env.energy.soc,
+            uav_energy_j=env.energy.ec_j, uav_mode=modes, pd_xyz=pds.xyz[slots], pd_ids=ids,
+            gd_xyz=env.current.gd_xyz, serving_antenna=tick.serving, sinr_ub_db=tick.sinr_ub_db, link_dev=link_dev,
+            link_mask=tick.connected_mask, link_capacity_bps=tick.capacity_bps, power_split=tick.split,
+            action=action, r=r, r_hat=r_hat, qos=tick.qos_total)
+        return rec
+
+    def run(self, on_tick: Callable[[CoSimulation], None] | None = None) -> RunSummary:
+        """Run until the episode ends or ``cfg.ticks``; pace to ``cfg.realtime`` if set."""
+        cfg = self.cfg
+        dt = self.env.current.scenario.episode.tick_s
+        t0 = time.perf_counter()
+        while cfg.ticks is None or self.tick < cfg.ticks:
+            if not self.step():
+                break
+            if on_tick is not None:
+                on_tick(self)
+            if cfg.realtime > 0:
+                due = t0 + self.tick * dt / cfg.realtime
+                while (left := due - time.perf_counter()) > 0:
+                    self.fleet.wait(min(left, 0.05))  # keep serving the UDP links while pacing
+        return self.summary(time.perf_counter() - t0)
+
+    def summary(self, wall_s: float) -> RunSummary:
+        env = self.env
+        mt = env.metrics
+        outcome = [o or ("flying" if env.alive[i] else "") for i, o in enumerate(mt.outcome)]
+        qos = (mt.qos_sum / np.maximum(mt.qos_steps, 1)).tolist()
+        ctrl = [c.value if hasattr(c, "value") else str(c) for c in self.fleet.commands().controller]
+        times = [None if np.isnan(t) else float(t) for t in mt.completion_time_s]
+        return RunSummary(env.current.scenario.name, self.seed, self.tick, env.t_s, wall_s, outcome, times,
+                          mt.energy_j.tolist(), qos, ctrl, self.cfg.out, self.fleet.stats, mt.summary())
+
+    def close(self) -> None:
+        if self.recorder is not None:
+            self.recorder.close()
+            self.recorder = None
+        self.fleet.close()
+        self.env.close()
+
+    def __enter__(self) -> CoSimulation:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+@dataclass
+class VerifyReport:
+    ticks: int
+    matched: int
+    first_mismatch: int | None
+    fields: list[str]
+
+    @property
+    def ok(self) -> bool:
+        return self.first_mismatch is None and self.matched == self.ticks
+
+
+def verify_log(path: str | Path) -> VerifyReport:
+    """Re-simulate a recorded run from its scenario, seed and policy (in-process MAVLink only) and compare every
+    recorded tick with the new one. A run that outside tools commanded diverges where they took over."""
+    from dataclasses import fields as dc_fields
+
+    from cosim.errors import CosimError
+    from cosim.record import LogReader, iter_ticks
+
+    path = Path(path)
+    with LogReader(path) as r:
+        meta = r.metadata()
+    run = meta.get("cosim.run")
+    if not run:
+        raise CosimError("no cosim.run metadata: not a cosim run log", file=path)
+    spec = run.get("policy_spec", "direct")
+    recorded = list(iter_ticks(path))
+    cfg = RunConfig(scenario=run["scenario_path"], policy=None if spec == "direct" else spec, seed=int(run["seed"]),
+                    ticks=len(recorded), mavlink_udp=False, out=None)
+    with CoSimulation(cfg) as sim:
+        if spec != "direct" and sim.policy_hash != run.get("policy_sha256"):
+            raise CosimError("the policy checkpoint changed since the run (sha256 differs)", file=spec)
+        matched = 0
+        for rec in recorded:
+            if not sim.env.agents:
+                return VerifyReport(len(recorded), matched, rec.step, ["the re-simulated episode ended earlier"])
+            sim.step()
+            new = sim.last_record.normalized()
+            if not new.equals(rec):
+                bad = [f.name for f in dc_fields(rec) if not _same(getattr(new, f.name), getattr(rec, f.name))]
+                return VerifyReport(len(recorded), matched, rec.step, bad)
+            matched += 1
+    return VerifyReport(len(recorded), matched, None, [])
+
+
+def _same(a: Any, b: Any) -> bool:
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        a, b = np.asarray(a), np.asarray(b)
+        if a.shape != b.shape:
+            return False
+        if a.dtype.kind in "fc" and b.dtype.kind in "fc":
+            return bool(np.array_equal(a, b, equal_nan=True))
+        return bool(np.array_equal(a, b))
+    return a == b
+
+
+class MavlinkReplay:
+    """A replay tick sink that re-emits the recorded vehicles as live MAVLink on ``endpoints``."""
+
+    def __init__(self, frame, endpoints: list[str], allow_remote: bool = False):
+        self.frame = frame
+        self.endpoints = endpoints
+        self.allow_remote = allow_remote
+        self.fleet = None
+
+    def __call__(self, tick) -> None:
+        from cosim.mavlink import Fleet
+
+        if self.fleet is None:
+            self.fleet = Fleet(self.frame, tick.uav_pos, endpoints=self.endpoints, allow_remote=self.allow_remote,
+                               record_frames=False)
+        self.fleet.publish_state(tick.t_s, tick.uav_pos, tick.uav_vel, np.clip(tick.uav_battery_frac, 0, 1))
+        self.fleet.poll()
+
+    def close(self) -> None:
+        if self.fleet is not None:
+            self.fleet.close()
