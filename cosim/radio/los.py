@@ -380,7 +380,8 @@ class SlopeMap:
             self.ix1 = int(np.clip(np.ceil((x_hi - dsm.x0_m) / r), self.ix0 + 1, nx))
             self.iy1 = int(np.clip(np.ceil((y_hi - dsm.y0_m) / r), self.iy0 + 1, ny))
         self.shape = (self.iy1 - self.iy0, self.ix1 - self.ix0)
-        self.slopes = np.empty((len(self.endpoints_m), *self.shape), dtype)
+        # cell-major storage (ny_r, nx_r, n_e): one UAV's lookup is one contiguous row
+        self._cells = np.empty((*self.shape, len(self.endpoints_m)), dtype)
         pad = np.full((ny + 2, nx + 2), -np.inf, np.float32)
         pad[1:-1, 1:-1] = dsm.surface_m
         # four marching frames, flat with their row stride: grid[q, p] with p growing away from e
@@ -390,7 +391,7 @@ class SlopeMap:
             g = np.ascontiguousarray(g)
             self._frames[(major, flip)] = (g.ravel(), g.shape[1])
         for i, e in enumerate(self.endpoints_m):
-            self.slopes[i] = self._build(e)
+            self._cells[:, :, i] = self._build(e)
 
     def _build(self, e: np.ndarray) -> np.ndarray:
         dsm = self.dsm
@@ -514,8 +515,13 @@ class SlopeMap:
             self.endpoints_m = z["endpoints"].astype(float)
             self.iy0, self.iy1, self.ix0, self.ix1 = (int(v) for v in z["block"])
             self.shape = (self.iy1 - self.iy0, self.ix1 - self.ix0)
-            self.slopes = z["slopes"]
+            self._cells = np.ascontiguousarray(np.moveaxis(z["slopes"], 0, -1))
         return self
+
+    @property
+    def slopes(self) -> np.ndarray:
+        """(n_e, ny_r, nx_r) view of the maps."""
+        return np.moveaxis(self._cells, -1, 0)
 
     @property
     def _block_idx(self) -> tuple[int, int, int, int]:
@@ -529,7 +535,7 @@ class SlopeMap:
         """
         p = np.asarray(points_m, float).reshape(-1, 3)
         iy, ix, inside = self.cell_of(p)
-        s = self.slopes[:, iy, ix].T  # (n_pt, n_e)
+        s = self._cells[iy, ix]  # (n_pt, n_e)
         e = self.endpoints_m
         if d2d_m is None:
             d2d_m = np.hypot(p[:, None, 0] - e[None, :, 0], p[:, None, 1] - e[None, :, 1])
