@@ -289,16 +289,14 @@ class UrbanEnv(ParallelEnv):
         self.pos = np.where(alive0[:, None], old + vel * dt, old)
         self.vel = vel
         self.split = split
-        # energy of this step for the flying UAVs (computation + communication + flight)
-        p = self.current.params
-        comm_w = 10.0 ** (p.uav_tx_power_dbm / 10.0) / 1000.0 * split.sum(axis=1) + _rx_power_w(self.radio_tick)
-        energy_j = self.energy.step(vel, dt, comm_w, alive0)
         # world advances
         self._pds = self._session.step()
         self.t_s += dt
         self.tick += 1
         tick = self.current.radio.step(self.pos, self._pds.xyz, self._pds.mask, split)
         self.radio_tick = tick
+        # energy of this step for the flying UAVs: computation + communication (Pw_ut + Pw_ur) + flight
+        energy_j = self.energy.step(vel, dt, self.current.radio.comm_power_w(tick), alive0)
         cur = self._quantities(tick)
         prev = self._prev
         # events
@@ -520,14 +518,6 @@ def _masked_softmax(logits: np.ndarray) -> np.ndarray:
     e = np.where(finite, np.exp(np.where(finite, logits, 0.0) - mx), 0.0)
     s = e.sum(axis=1, keepdims=True)
     return np.divide(e, s, out=np.zeros_like(e), where=s > 0)
-
-
-def _rx_power_w(tick: RadioTick) -> np.ndarray:
-    """Pw_ur: the power received at each UAV from its connected devices (W), for the communication energy."""
-    rx = np.where(tick.connected_mask,
-                  np.take_along_axis(tick.dev_rx_dbm, np.where(tick.connected_mask, tick.connected, 0), axis=1),
-                  -np.inf)
-    return (10.0 ** (rx / 10.0) / 1000.0).sum(axis=1)
 
 
 def _max_surface_along(dsm, a: np.ndarray, b: np.ndarray) -> np.ndarray:
