@@ -75,7 +75,24 @@ def test_uav_inside_building_is_a_user_error(tmp_path):
     assert r.returncode == 2 and "uavs.destination_m[1]" in r.stderr and "inside the DSM surface" in r.stderr
 
 
-def test_run_on_a_scenario(tiny_scenario):
-    r = _cosim("run", "--scenario", str(tiny_scenario), "--seed", "5")
+def test_run_on_a_scenario(tiny_scenario, tmp_path):
+    out = tmp_path / "run.mcap"
+    r = _cosim("run", "--scenario", str(tiny_scenario), "--seed", "5", "--no-mavlink-udp", "--out", str(out),
+               "--policy", "direct")
     assert r.returncode == 0, r.stderr
-    assert "seed       5: 10 GDs placed, 2 UAV tasks" in r.stdout
+    assert "cosim run: tiny, seed 5, policy direct, 2 UAVs; MAVLink in-process only" in r.stdout
+    rows = [ln for ln in r.stdout.splitlines() if ln.startswith("uav_")]
+    assert len(rows) == 2 and "total:" in r.stdout
+    assert out.is_file() and f"recorded {out}" in r.stdout
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--ticks", "0"], "--ticks: expected a number of ticks >= 1"),
+    (["--realtime", "-1"], "--realtime: expected a factor >= 0"),
+    (["--policy", "nope.pt"], "nope.pt: --policy: policy checkpoint not found"),
+    (["--mavlink", "gcs=tcp:1.2.3.4"], "mavlink"),
+])
+def test_run_user_errors(tiny_scenario, tmp_path, args, words):
+    r = _cosim("run", "--scenario", str(tiny_scenario), "--out", str(tmp_path / "x.mcap"), *args)
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert words in r.stderr and "Traceback" not in r.stderr
