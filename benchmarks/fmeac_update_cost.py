@@ -106,7 +106,8 @@ def _entities(rng: np.random.Generator) -> dict:
     return {"uav": {"xyz": rng.uniform(0, 800, (U, 3)), "alive": np.ones(U, bool)},
             "bs": {"xyz": rng.uniform(0, 800, (18, 3))},
             "gd": {"xyz": rng.uniform(0, 800, (30, 3)), "service": rng.integers(0, 4, 30)},
-            "pd": {"xyz": rng.uniform(0, 800, (50, 3)), "mask": rng.random(50) < 0.4, "service": rng.integers(0, 4, 50)},
+            "pd": {"xyz": rng.uniform(0, 800, (50, 3)), "mask": rng.random(50) < 0.4,
+                   "service": rng.integers(0, 4, 50)},
             "area": {"bounds": np.array([0, 0, 800, 800.0]), "altitude": np.array([30, 120.0])}}
 
 

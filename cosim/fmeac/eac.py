@@ -27,12 +27,12 @@ from typing import Any
 
 import numpy as np
 import torch
-import torch.nn.functional as F
+import torch.nn.functional as F  # noqa: N812 - the torch convention
 from torch import Tensor, nn
 
 from cosim.errors import CosimError
 from cosim.fmeac.buffer import Batch
-from cosim.fmeac.features import EntityBatch, FeatureConfig, FeatureModel
+from cosim.fmeac.features import FeatureConfig, FeatureModel
 from cosim.fmeac.nets import Actor, CriticEnsemble, masked_softmax, polyak_update
 
 

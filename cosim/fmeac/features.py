@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 import torch
-import torch.nn.functional as F
+import torch.nn.functional as F  # noqa: N812 - the torch convention
 from torch import Tensor, nn
 
 from cosim.errors import CosimError

@@ -28,8 +28,33 @@ def algorithm_from_checkpoint(ck: dict[str, Any]) -> EAC:
     spec = Spec(**ck["spec"])
     fm = rebuild(ck["feature_model"])
     algo = EAC(cfg, spec, fm)
-    algo.load_state_dict(ck["state"]["model"])
+    sd = ck["state"]["model"]
+    if ck.get("policy_only"):  # shipped files hold the actor and the feature model only
+        missing, unexpected = algo.load_state_dict(sd, strict=False)
+        bad = [k for k in missing if k.startswith(POLICY_PREFIXES)] + list(unexpected)
+        if bad:
+            raise CosimError(f"policy file lacks or has unknown weights: {', '.join(bad[:5])}")
+    else:
+        algo.load_state_dict(sd)
     return algo
+
+
+POLICY_PREFIXES = ("actor.", "features.", "mask_index")
+
+
+def export_policy(checkpoint: str | Path, out: str | Path, meta: dict[str, Any] | None = None) -> int:
+    """Write a small policy-only file (actor + feature model + configs + meta) from a training checkpoint;
+    returns its size in bytes. ``Policy.load`` reads both kinds."""
+    from cosim.fmeac.checkpoint import save_checkpoint
+
+    ck = load_checkpoint(checkpoint)
+    sd = {k: v for k, v in ck["state"]["model"].items() if k.startswith(POLICY_PREFIXES)}
+    payload = {k: ck[k] for k in ("config", "spec", "feature_model", "env_config", "counters") if k in ck}
+    payload["meta"] = {**ck.get("meta", {}), **(meta or {})}
+    payload["state"] = {"model": sd}
+    payload["policy_only"] = True
+    save_checkpoint(out, payload)
+    return Path(out).stat().st_size
 
 
 class Policy:
