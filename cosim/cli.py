@@ -121,7 +121,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     cfg = RunConfig(scenario=str(sc.path), policy=policy, seed=seed, ticks=args.ticks, realtime=args.realtime,
                     mavlink_udp=not args.no_mavlink_udp, endpoints=tuple(args.mavlink) if args.mavlink else None,
                     sysid_base=args.mavlink_sysid_base, allow_remote=args.mavlink_allow_remote, signing=signing,
-                    out=out)
+                    out=out, foxglove_port=args.foxglove)
     progress = _Progress(sc.episode.t_end_s / sc.episode.tick_s if args.ticks is None else args.ticks,
                          enabled=not args.quiet)
     from cosim.record import install_signal_handlers
@@ -132,7 +132,8 @@ def cmd_run(args: argparse.Namespace) -> int:
             print(f"cosim run: {sc.name}, seed {seed}, policy {getattr(sim.policy, 'name', policy)}, "
                   f"{sim.env.n_uav} UAVs; MAVLink "
                   + (", ".join(f"{e}" for e in sim.fleet.transports if e != "policy") or "in-process only")
-                  + (f"; recording to {out}" if out else ""), flush=True)
+                  + (f"; recording to {out}" if out else "")
+                  + (f"; Foxglove live on ws://127.0.0.1:{sim.live.port}" if sim.live else ""), flush=True)
             summary = sim.run(on_tick=progress.update)
         finally:
             progress.close()
@@ -189,6 +190,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, metavar="FILE.mcap",
                    help="MCAP output (default runs/<scenario>-seed<S>.mcap)")
     p.add_argument("--no-record", action="store_true", help="do not write an MCAP file")
+    p.add_argument("--foxglove", type=int, nargs="?", const=8765, default=None, metavar="PORT",
+                   help="also serve the run live to the Foxglove app (WebSocket on 127.0.0.1, default port 8765)")
     p.add_argument("--mavlink", action="append", default=None, metavar="NAME=udpout:HOST:PORT",
                    help="a MAVLink UDP endpoint (repeatable; default gcs=udpout:127.0.0.1:14550 and "
                         "api=udpout:127.0.0.1:14540)")

@@ -88,6 +88,7 @@ class RunConfig:
     allow_remote: bool = False
     signing: Any = None  # cosim.mavlink.Signing
     out: Path | None = None  # MCAP file; None = no recording
+    foxglove_port: int | None = None  # also serve the run live to Foxglove (WebSocket) on 127.0.0.1:PORT
     env_config: UrbanConfig = field(default_factory=UrbanConfig)
 
 
@@ -153,8 +154,18 @@ class CoSimulation:
         if not np.all(engaged):
             raise RuntimeError(f"vehicles refused OFFBOARD at start: {np.nonzero(~engaged)[0].tolist()}")
         self.recorder = None
+        self.live = None
         if cfg.out is not None:
             self.recorder = self._open_recorder(cfg.out)
+            if cfg.foxglove_port is not None:
+                from cosim.record.live import FoxgloveLive
+
+                self.live = FoxgloveLive(self.recorder.channel_specs(), port=cfg.foxglove_port)
+                self.recorder.mirror = self.live
+        elif cfg.foxglove_port is not None:
+            from cosim.errors import CosimError
+
+            raise CosimError("the live view serves the recorded topics: drop --no-record", field="--foxglove")
         self.tick = 0
         self._ids: dict[str, int] = {}
 
@@ -272,6 +283,9 @@ class CoSimulation:
         if self.recorder is not None:
             self.recorder.close()
             self.recorder = None
+        if self.live is not None:
+            self.live.close()
+            self.live = None
         self.fleet.close()
         self.env.close()
 

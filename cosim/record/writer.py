@@ -57,7 +57,7 @@ class Recorder:
                  metadata: Mapping[str, Mapping[str, str]] | None = None,
                  attachments: Iterable[tuple[str, str, bytes]] = (), flush_interval_s: float | None = 1.0,
                  compression: str = "zstd", chunk_size: int = 1 << 20, static_period_s: float = 10.0,
-                 fsync: bool = False):
+                 fsync: bool = False, mirror: Callable[[str, int, bytes], None] | None = None):
         if compression not in _COMPRESSION:
             raise ValueError(f"compression: expected one of {sorted(_COMPRESSION)}, got {compression!r}")
         self.path = Path(path)
@@ -86,7 +86,9 @@ class Recorder:
             raise CosimError(f"cannot create the log: {exc.strerror}", file=self.path) from None
         self._writer = Writer(self._file, chunk_size=chunk_size, compression=_COMPRESSION[compression])
         self._writer.start(profile="", library=LIBRARY)
+        self._specs: dict[str, tuple[str, str, str, bytes]] = {}
         self._channels = self._register_channels()
+        self.mirror = mirror  # gets (topic, log_time_ns, payload) of every message, e.g. a live Foxglove server
         rec_meta = {"format": rt.FORMAT, "frame_lat0": repr(frame.lat0), "frame_lon0": repr(frame.lon0),
                     "frame_alt0_m": repr(frame.alt0_m), "world_frame": fx.WORLD,
                     "static_period_s": repr(self.static_period_s)}
@@ -112,13 +114,20 @@ class Recorder:
         w = self._writer
         proto_ids: dict[str, int] = {}
 
+        schemas: dict[int, tuple[str, str, bytes]] = {}
+
         def proto(name: str) -> int:
             if name not in proto_ids:
-                proto_ids[name] = w.register_schema(name, "protobuf", fx.file_descriptor_set(fx.PROTOBUF_TYPES[name]))
+                data = fx.file_descriptor_set(fx.PROTOBUF_TYPES[name])
+                proto_ids[name] = w.register_schema(name, "protobuf", data)
+                schemas[proto_ids[name]] = (name, "protobuf", data)
             return proto_ids[name]
 
         def js(schema: dict) -> int:
-            return w.register_schema(schema["title"], "jsonschema", js_schemas.schema_bytes(schema))
+            data = js_schemas.schema_bytes(schema)
+            sid = w.register_schema(schema["title"], "jsonschema", data)
+            schemas[sid] = (schema["title"], "jsonschema", data)
+            return sid
 
         mav = js(js_schemas.MAVLINK_FRAME)
         spec = [
@@ -136,7 +145,13 @@ class Recorder:
             (rt.MAVLINK_TO_UAV, "json", mav),
             (rt.MAVLINK_FROM_UAV, "json", mav),
         ]
+        for topic, enc, sid in spec:
+            self._specs[topic] = (enc, *schemas[sid])
         return {topic: w.register_channel(topic, enc, sid) for topic, enc, sid in spec}
+
+    def channel_specs(self) -> dict[str, tuple[str, str, str, bytes]]:
+        """topic -> (message encoding, schema name, schema encoding, schema data), as registered in the file."""
+        return dict(self._specs)
 
     # --- writing -------------------------------------------------------------------------------
     def _add(self, topic: str, ns: int, data: bytes, sequence: int | None = None) -> None:
@@ -145,6 +160,8 @@ class Recorder:
             sequence = self._seq.get(cid, 0)
             self._seq[cid] = sequence + 1
         self._writer.add_message(cid, ns, data, ns, sequence)
+        if self.mirror is not None:
+            self.mirror(topic, ns, data)
 
     def _enter(self) -> bool:
         main = threading.get_ident() == self._main

@@ -147,3 +147,35 @@ def test_ground_station_sees_vehicles_and_takes_one_over(tiny, tmp_path):
     rep = verify_log(out)  # the outside commands are not in the re-simulation: it diverges where they began
     assert not rep.ok and rep.first_mismatch is not None and 0 < rep.first_mismatch <= min(
         k.step for k, g in zip(ticks.values(), gcs_ticks, strict=True) if g)
+
+
+def test_foxglove_live_serves_the_recorded_topics(tiny, tmp_path):
+    import struct
+
+    from websockets.sync.client import connect
+
+    cfg = RunConfig(scenario=str(tiny), seed=3, ticks=30, mavlink_udp=False, out=tmp_path / "f.mcap", foxglove_port=0)
+    with CoSimulation(cfg) as sim:
+        url = f"ws://127.0.0.1:{sim.live.port}"
+        with connect(url, subprotocols=["foxglove.sdk.v1"], open_timeout=10) as ws:
+            channels: dict[str, dict] = {}
+            deadline = time.monotonic() + 10
+            while time.monotonic() < deadline and len(channels) < len(sim.recorder.channel_specs()):
+                msg = json.loads(ws.recv(timeout=5))
+                if msg.get("op") == "advertise":
+                    channels.update({c["topic"]: c for c in msg["channels"]})
+            assert set(channels) == set(sim.recorder.channel_specs())
+            tf = channels["/tf"]
+            assert tf["schemaName"] == "foxglove.FrameTransforms" and tf["encoding"] == "protobuf"
+            ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 7, "channelId": channels["/tf"]["id"]}]}))
+            time.sleep(0.3)
+            for _ in range(5):
+                sim.step()
+            got = []
+            while len(got) < 3:
+                frame = ws.recv(timeout=5)
+                if isinstance(frame, bytes) and frame[0] == 0x01:  # message data: op, sub id, log time, payload
+                    sub, log_ns = struct.unpack_from("<IQ", frame, 1)
+                    got.append((sub, log_ns))
+    assert all(s == 7 for s, _ in got)
+    assert [t for _, t in got] == sorted(t for _, t in got) and got[0][1] > 0  # simulated time, in order
