@@ -96,8 +96,8 @@ def preset(algo: str, **overrides: Any) -> EACConfig:
     """The configuration of a named algorithm (the paper's main and ablation rows, and the baselines)."""
     eac = {"actor": "split", "critic_rewards": ((1.0, 0.0), (0.0, 1.0))}
     oac = {"actor": "joint", "critic_rewards": ((1.0, 1.0),)}
-    sac = {"actor": "joint", "critic_rewards": ((1.0, 0.0),)}
-    td3 = {"policy": "deterministic", "policy_delay": 2, "learning_starts": 1000}
+    sac = {"actor": "joint", "critic_rewards": ((1.0, 0.0),), "actor_q": "min"}  # standard SAC: min of the pair
+    td3 = {"policy": "deterministic", "policy_delay": 2, "learning_starts": 1000, "actor_q": "first"}  # TD3: Q1
     table: dict[str, dict[str, Any]] = {
         "pan-eac": {**eac, "features": FeatureConfig("pan")},
         "gnn-eac": {**eac, "features": FeatureConfig("gnn")},

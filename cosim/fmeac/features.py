@@ -155,14 +155,20 @@ def pan_points(ent: EntityBatch, snap: Tensor, uav: Tensor) -> tuple[Tensor, Ten
     xyz = ent.dev_xyz[snap]
     mask = ent.dev_mask[snap]
     rel = (xyz - ent.uav_xyz[snap, uav][:, None, :]) / half[snap]
-    mf = mask.float()
-    near = (torch.cdist(xyz, xyz) < PAN_DENSITY_M).float() * mf[:, None, :]
-    density = (near.sum(-1) - 1.0).clamp_min(0.0) / 10.0
+    uniq, inv = torch.unique(snap, return_inverse=True)  # per snapshot (it does not depend on the UAV)
+    density = device_density(ent.dev_xyz[uniq], ent.dev_mask[uniq])[inv]
     ind = torch.cat([F.one_hot(ent.dev_service[snap], N_SERVICE).float(), ent.dev_is_pd[snap, :, None].float(),
                      density[..., None]], -1)
     rel = rel * mask[..., None]
     ind = ind * mask[..., None]
     return rel, ind, mask
+
+
+def device_density(xyz: Tensor, mask: Tensor) -> Tensor:
+    """Other valid devices within ``PAN_DENSITY_M`` of each device, / 10; (S, ND). O(ND^2) per snapshot."""
+    mf = mask.float()
+    near = (torch.cdist(xyz, xyz) < PAN_DENSITY_M).float() * mf[:, None, :]
+    return (near.sum(-1) - 1.0).clamp_min(0.0) * mf / 10.0
 
 
 class PointArrayEncoder(nn.Module):

@@ -171,3 +171,17 @@ def test_training_state_round_trip_continues_identically():
     buf.rng.bit_generator.state = rng_state
     l2 = [b.update(buf.sample(32))["loss/qp1"] for _ in range(2)]
     assert l1 == l2
+
+
+def test_sac_configuration_runs_on_gymnasium_pendulum_deterministically():
+    pytest.importorskip("gymnasium")
+    from cosim.fmeac.gym_loop import gym_spec, train_gym
+
+    cfg = preset("sac", hidden=(32, 32), batch_size=32, learning_starts=50)
+    r1 = train_gym("Pendulum-v1", cfg, 150, seed=0, eval_episodes=1)
+    r2 = train_gym("Pendulum-v1", cfg, 150, seed=0, eval_episodes=1)
+    assert r1["eval_returns"] == r2["eval_returns"] and np.isfinite(r1["eval_mean"])
+    import gymnasium as gym
+
+    spec = gym_spec(gym.make("Pendulum-v1"))
+    assert spec.n_gauss == 1 and spec.action_scale == (2.0,) and spec.n_split == 0
