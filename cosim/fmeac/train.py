@@ -226,6 +226,16 @@ class Trainer:
         if path.is_file():  # drop the rows a killed run wrote after its last checkpoint
             with path.open(newline="") as f:
                 self.rows = [r for r in csv.DictReader(f) if int(r["episode"]) < self.episode]
+        up = self.out / "updates.csv"
+        if up.is_file() and up.stat().st_size:
+            with up.open(newline="") as f:
+                rd = csv.DictReader(f)
+                keep = [r for r in rd if int(r["update"]) <= self.algo.n_updates]
+                names = rd.fieldnames or []
+            with up.open("w", newline="") as f:
+                w = csv.DictWriter(f, fieldnames=names)
+                w.writeheader()
+                w.writerows(keep)
 
     # ---- the loop -----------------------------------------------------------------------------
 
@@ -328,6 +338,7 @@ class Trainer:
                 self.rows.append(row)
                 ep_csv.writerow(row)
                 ep_file.flush()
+                up_file.flush()
                 for k in ("reward", "reward_secondary", "mean_qos", "completion_time_s", "success_rate", "sps"):
                     if row[k] is not None:
                         tb.add(f"episode/{k}", row[k], self.step)

@@ -74,7 +74,7 @@ def _final_weights(path):
 
 
 def test_resume_after_a_kill_equals_the_uninterrupted_run(tiny, tmp_path, monkeypatch):
-    full = Trainer(_cfg(tiny, tmp_path / "full", algo="nfm-eac", steps=240)).run()
+    full = Trainer(_cfg(tiny, tmp_path / "full", algo="nfm-eac", steps=240, log_every=10)).run()
     # the same run, killed right after its first checkpoint, then resumed
     calls = {"n": 0}
     orig = Trainer.save
@@ -87,13 +87,13 @@ def test_resume_after_a_kill_equals_the_uninterrupted_run(tiny, tmp_path, monkey
 
     monkeypatch.setattr(Trainer, "save", save_then_die)
     with pytest.raises(KeyboardInterrupt):
-        Trainer(_cfg(tiny, tmp_path / "killed", algo="nfm-eac", steps=240)).run()
+        Trainer(_cfg(tiny, tmp_path / "killed", algo="nfm-eac", steps=240, log_every=10)).run()
     monkeypatch.setattr(Trainer, "save", orig)
     ck = load_checkpoint(tmp_path / "killed" / "checkpoint.pt")
     assert 60 <= ck["counters"]["step"] < 240
     with pytest.raises(CosimError, match="already holds a run"):
         Trainer(_cfg(tiny, tmp_path / "killed", algo="nfm-eac", steps=240))
-    res = Trainer(_cfg(tiny, tmp_path / "killed", algo="nfm-eac", steps=240), resume=True).run()
+    res = Trainer(_cfg(tiny, tmp_path / "killed", algo="nfm-eac", steps=240, log_every=10), resume=True).run()
     assert res["steps"] == full["steps"] and res["episodes"] == full["episodes"]
     a, b = _final_weights(tmp_path / "full" / "final.pt"), _final_weights(tmp_path / "killed" / "final.pt")
     assert a.keys() == b.keys()
@@ -102,6 +102,8 @@ def test_resume_after_a_kill_equals_the_uninterrupted_run(tiny, tmp_path, monkey
     rows_a = list(csv.DictReader((tmp_path / "full" / "episodes.csv").open()))
     rows_b = list(csv.DictReader((tmp_path / "killed" / "episodes.csv").open()))
     assert [r["reward"] for r in rows_a] == [r["reward"] for r in rows_b]
+    ups_a = (tmp_path / "full" / "updates.csv").read_text()
+    assert len(ups_a.splitlines()) > 5 and ups_a == (tmp_path / "killed" / "updates.csv").read_text()
     with pytest.raises(CosimError, match="seed"):
         bad = _cfg(tiny, tmp_path / "killed", algo="nfm-eac", steps=300)
         bad.seed = 9
