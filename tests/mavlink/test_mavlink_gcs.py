@@ -99,7 +99,8 @@ def test_mavsdk_client() -> None:
         assert wait_for(lambda: m.system_count() == 3, 5.0)
         system = next(s for s in m.get_systems() if s.get_system_id() == 1)
         tel, act, off = Telemetry(system), Action(system), Offboard(system)
-        wait_for(lambda: tel.health().is_home_position_ok, 5.0)
+        # every health flag comes from SYS_STATUS / HOME_POSITION / GPS telemetry: wait (bounded) for all of them
+        wait_for(lambda: all(vars(tel.health()).values()), 10.0)
         h = tel.health()
         assert all(vars(h).values()), vars(h)
         p = tel.position()
