@@ -128,6 +128,41 @@ def report() -> str:
     return text
 
 
+def curves(workdir: str) -> None:
+    """Training reward curves (episode reward vs env steps, 20-episode bins, mean over seeds) from the run
+    folders, as ``benchmarks/results/fmeac_learning_curves.png``."""
+    import csv
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    for algo in ALGOS:
+        runs = sorted(Path(workdir).glob(f"{algo}-s*/episodes.csv"))
+        if not runs:
+            continue
+        grid = np.linspace(0, max(int(r["step"]) for p in runs for r in csv.DictReader(p.open())), 21)
+        for ax, key in zip(axes, ("reward", "reward_secondary"), strict=True):
+            ys = []
+            for p in runs:
+                rows = list(csv.DictReader(p.open()))
+                st = np.array([int(r["step"]) for r in rows])
+                v = np.array([float(r[key]) for r in rows])
+                ys.append([v[(st > a) & (st <= b)].mean() if ((st > a) & (st <= b)).any() else np.nan
+                           for a, b in zip(grid[:-1], grid[1:], strict=True)])
+            ax.plot(grid[1:], np.nanmean(np.array(ys), 0), "-o", ms=3, label=f"{algo} ({len(runs)} seeds)")
+    for ax, lab in zip(axes, ("training episode reward r (sum over UAVs)", "training episode r_hat"), strict=True):
+        ax.set_xlabel("env steps")
+        ax.set_ylabel(lab)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(TABLE.parent / "fmeac_learning_curves.png", dpi=110)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--algos", nargs="+", default=list(ALGOS), choices=ALGOS)
@@ -143,6 +178,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.report:
         print(report())
+        curves(args.workdir)
         return 0
     overrides = {k: json.loads(v) for k, v in (s.split("=", 1) for s in args.set)}
     todo = []
@@ -159,6 +195,7 @@ def main(argv: list[str] | None = None) -> int:
         for msg in pool.imap_unordered(_job_star, todo, chunksize=1):
             print(msg, flush=True)
     print(report())
+    curves(args.workdir)
     return 0
 
 
