@@ -27,7 +27,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from cosim import __version__
-from cosim.envs.urban import UrbanConfig, UrbanEnv
+from cosim.envs.urban import UrbanConfig, UrbanEnv, urban_config_from_dict
 
 
 class Policy(Protocol):
@@ -58,10 +58,11 @@ class DirectPolicy:
         return a
 
 
-def load_policy(spec: str | None, env: UrbanEnv) -> tuple[Any, str]:
-    """``"direct"``, or a checkpoint path -> (policy, sha256 of the checkpoint or "")."""
+def read_policy(spec: str | None) -> tuple[Any, str, dict[str, Any] | None]:
+    """``"direct"`` (None) or a checkpoint path -> (checkpoint policy or None, its sha256, the env config it was
+    trained with)."""
     if spec in (None, "", "direct"):
-        return DirectPolicy(env), ""
+        return None, "", None
     from cosim.errors import CosimError
 
     path = Path(spec)
@@ -70,7 +71,20 @@ def load_policy(spec: str | None, env: UrbanEnv) -> tuple[Any, str]:
     from cosim.fmeac.policy import Policy as FmeacPolicy
 
     digest = hashlib.sha256(path.read_bytes()).hexdigest()
-    return FmeacPolicy.load(path, env=env), digest
+    policy = FmeacPolicy.load(path)
+    policy.name = str(policy.meta.get("algo", path.stem))
+    return policy, digest, policy.env_config or None
+
+
+def check_policy(policy: Any, env: UrbanEnv, spec: str) -> None:
+    """A checkpoint policy must fit the env's observation and action layout."""
+    from cosim.errors import CosimError
+
+    s = policy.spec
+    obs_dim = env.obs_dim - env.config.feature_dim
+    if s.obs_dim != obs_dim or s.act_dim != 3 + env.m or env.n_uav > s.n_agents:
+        raise CosimError(f"the policy expects obs {s.obs_dim} / action {s.act_dim} / up to {s.n_agents} UAVs; the "
+                         f"scenario gives {obs_dim} / {3 + env.m} / {env.n_uav}", file=spec, field="--policy")
 
 
 @dataclass
@@ -139,20 +153,23 @@ class CoSimulation:
         from cosim.mavlink import DEFAULT_ENDPOINTS, Fleet
 
         self.cfg = cfg
-        self.env = UrbanEnv(cfg.scenario or "city-0", config=cfg.env_config)
+        policy, self.policy_hash, trained_env = read_policy(cfg.policy)
+        env_config = cfg.env_config
+        if trained_env is not None and env_config == UrbanConfig():  # the env the policy was trained on
+            env_config = urban_config_from_dict(trained_env)
+        self.env = UrbanEnv(cfg.scenario or "city-0", config=env_config)
+        if policy is not None:
+            check_policy(policy, self.env, str(cfg.policy))
+        self.policy = policy if policy is not None else DirectPolicy(self.env)
         sc = self.env.current.scenario
         self.seed = sc.seed if cfg.seed is None else int(cfg.seed)
         self.obs, _ = self.env.reset(seed=self.seed, options={"map": self.env.map_names[0]})
-        self.policy, self.policy_hash = load_policy(cfg.policy, self.env)
         endpoints = (cfg.endpoints if cfg.endpoints is not None else DEFAULT_ENDPOINTS) if cfg.mavlink_udp else ()
         self.fleet = Fleet(self.env.current.world.frame, self.env.pos.copy(), sysid_base=cfg.sysid_base,
                            endpoints=endpoints, signing=cfg.signing, n_power=self.env.m,
                            allow_remote=cfg.allow_remote)
         self.link = self.fleet.policy_link()
-        self._publish()
-        engaged = self.link.engage()
-        if not np.all(engaged):
-            raise RuntimeError(f"vehicles refused OFFBOARD at start: {np.nonzero(~engaged)[0].tolist()}")
+        self._engage()
         self.recorder = None
         self.live = None
         if cfg.out is not None:
@@ -170,6 +187,30 @@ class CoSimulation:
         self._ids: dict[str, int] = {}
 
     # -- set-up ---------------------------------------------------------------------------------
+    def _engage(self) -> None:
+        self._publish()
+        engaged = self.link.engage()
+        if not np.all(engaged):
+            raise RuntimeError(f"vehicles refused OFFBOARD at start: {np.nonzero(~engaged)[0].tolist()}")
+
+    def new_episode(self, seed: int, out: Path | None = None) -> None:
+        """Start another episode on the same map with ``seed``: env reset, vehicles re-homed and re-engaged, and
+        (when recording) a new log ``out`` (MCAP time restarts with the episode)."""
+        if self.recorder is not None:
+            self.recorder.close()
+            self.recorder = None
+        self.seed = int(seed)
+        self.obs, _ = self.env.reset(seed=self.seed, options={"map": self.env.current.scenario.name
+                                                               if self.env.current.scenario.name in self.env.map_names
+                                                               else self.env.map_names[0]})
+        self.fleet.reset(self.env.pos.copy())
+        self._engage()
+        self.tick = 0
+        if out is not None:
+            self.recorder = self._open_recorder(out)
+            if self.live is not None:
+                self.recorder.mirror = self.live
+
     def _open_recorder(self, out: Path):
         from cosim.record import Recorder
         from cosim.record.scene import static_scene_from_world
@@ -210,8 +251,7 @@ class CoSimulation:
         cmds = self.fleet.commands()
         # the vehicles' decoded commands are what the env applies; the split only comes from the policy link
         self.obs, rewards, _, _, infos = env.apply(cmds.vel_enu, cmds.power_split)
-        self._publish()
-        self.fleet.poll()  # send the telemetry of the new state
+        self._publish()  # its telemetry goes out with the next tick's poll (or while pacing)
         self.last_record = self.tick_record(action, rewards, infos, cmds)
         if self.recorder is not None:
             self.recorder.write_tick(self.last_record)

@@ -99,6 +99,13 @@ class UrbanConfig:
     keep_finished: bool = False
 
 
+def urban_config_from_dict(d: dict[str, Any]) -> UrbanConfig:
+    """Inverse of :func:`env_config_dict` (e.g. a checkpoint's env config); unknown keys are an error."""
+    d = dict(d)
+    reward = RewardWeights(**d.pop("reward", {}))
+    return UrbanConfig(reward=reward, **d)
+
+
 @dataclass
 class EpisodeMetrics:
     """Per-UAV episode metrics (the paper's Table reports QoS and completion time)."""

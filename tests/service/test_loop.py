@@ -73,7 +73,7 @@ def test_same_seed_same_payloads(tiny, tmp_path):
 def test_sigkill_leaves_a_recoverable_file(tiny, tmp_path):
     out = tmp_path / "k.mcap"
     cmd = [sys.executable, "-m", "cosim", "run", "--scenario", str(tiny), "--realtime", "20", "--no-mavlink-udp",
-           "--out", str(out), "--quiet"]
+           "--policy", "direct", "--out", str(out), "--quiet"]
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and not (out.exists() and out.stat().st_size > 20000):
@@ -93,7 +93,7 @@ def test_sigkill_leaves_a_recoverable_file(tiny, tmp_path):
 def test_sigterm_finishes_the_file(tiny, tmp_path):
     out = tmp_path / "t.mcap"
     cmd = [sys.executable, "-m", "cosim", "run", "--scenario", str(tiny), "--realtime", "20", "--no-mavlink-udp",
-           "--out", str(out), "--quiet"]
+           "--policy", "direct", "--out", str(out), "--quiet"]
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and not (out.exists() and out.stat().st_size > 20000):
@@ -179,3 +179,17 @@ def test_foxglove_live_serves_the_recorded_topics(tiny, tmp_path):
                     got.append((sub, log_ns))
     assert all(s == 7 for s, _ in got)
     assert [t for _, t in got] == sorted(t for _, t in got) and got[0][1] > 0  # simulated time, in order
+
+
+def test_a_trained_checkpoint_flies_and_verifies(tiny, tmp_path):
+    ckpt = Path(__file__).resolve().parents[2] / "checkpoints" / "pan-eac.pt"
+    if not ckpt.is_file():
+        pytest.skip("no shipped checkpoint")
+    out = tmp_path / "p.mcap"
+    summary = _run(tiny, out, ticks=8, policy=str(ckpt))
+    assert summary.ticks == 8
+    meta = open_log(out).metadata["cosim.run"]
+    assert meta["policy"] == "pan-eac" and len(meta["policy_sha256"]) == 64
+    acts = np.array([k.action for k in iter_ticks(out)])
+    assert acts.shape == (8, 2, 8) and np.all(np.abs(acts) <= 1) and acts.std() > 0
+    assert verify_log(out).ok  # deterministic actor: the re-simulation matches step for step
