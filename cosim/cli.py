@@ -211,10 +211,12 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("path", nargs="?", default=None, metavar="NAME|PATH",
                    help="scenario name or path (default: city-0)")
     c.set_defaults(func=cmd_scenario_check)
+    from cosim.fmeac import cli as fmeac_cli
     from cosim.record import cli as record_cli
     from cosim.traffic import build_cli
 
     build_cli.register(ssub)
+    fmeac_cli.register(sub)
     q = record_cli.register(sub)["replay"]
     q.add_argument("--verify", action="store_true",
                    help="re-simulate from the recorded scenario, seed and policy; report whether every step matches")
