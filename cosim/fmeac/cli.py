@@ -78,7 +78,13 @@ def cmd_eval(args: argparse.Namespace) -> int:
         if env.n_uav != policy.n_uav:
             raise CosimError(f"the policy was trained for {policy.n_uav} UAVs; map {maps[0]} has {env.n_uav}")
         res = evaluate(policy, env, maps, episodes=args.episodes, seed=args.seed)
-        out = Path(args.out) if args.out else Path(args.policy).with_suffix("").parent / "eval"
+        pp = Path(args.policy)
+        if args.out:
+            out = Path(args.out)
+        elif (pp.parent / "checkpoint.pt").is_file():  # a run folder: eval/ beside its checkpoints
+            out = pp.parent / "eval"
+        else:  # a shipped policy file: eval-NAME/ in the working directory
+            out = Path(f"eval-{pp.stem}")
         out.mkdir(parents=True, exist_ok=True)
         rows = [{k: v for k, v in r.items() if k not in ("paths", "dest")} for r in res["episodes"]]
         (out / "eval.json").write_text(json.dumps({"policy": str(args.policy), "maps": list(maps),
@@ -144,7 +150,8 @@ def register(subparsers: argparse._SubParsersAction) -> dict[str, argparse.Argum
     e.add_argument("--maps", default="test", help="map set name or comma list (default: test = city-3..9)")
     e.add_argument("--episodes", type=int, default=1, help="episodes per map (default: 1)")
     e.add_argument("--seed", type=int, default=0, help="seed (default: 0)")
-    e.add_argument("--out", default=None, help="output folder (default: eval/ beside the checkpoint)")
+    e.add_argument("--out", default=None,
+                   help="output folder (default: RUN/eval for a run's checkpoint, else ./eval-NAME)")
     e.add_argument("--threads", type=int, default=1, help="torch threads (default: 1)")
     e.add_argument("--no-plot", action="store_true", help="skip the trajectory PNG")
     e.set_defaults(func=cmd_eval)
