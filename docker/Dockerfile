@@ -2,7 +2,8 @@
 #   docker build -f docker/Dockerfile -t cosim .
 #   docker run --rm -v "$PWD/out:/out" cosim                  # cosim run on the default scenario
 #   docker run --rm -v "$PWD/out:/out" cosim run --scenario city-3 --seed 7
-# Runs write their output (MCAP logs, once the recorder lands) under /out, the mounted folder.
+# Runs write their MCAP logs under /out/runs/, the mounted folder (live view: add --foxglove and -p 8765:8765
+# with --mavlink-allow-remote / a 0.0.0.0 bind only if you mean it).
 FROM python:3.11-slim
 
 # libsumo links against X11/GL client libraries even when run headless
@@ -20,6 +21,7 @@ COPY pyproject.toml README.md ./
 COPY cosim ./cosim
 COPY sumo_scenarios ./sumo_scenarios
 COPY opencellid_data ./opencellid_data
+COPY checkpoints ./checkpoints
 # the CPU build of torch: the default index would pull a multi-GB CUDA build
 RUN pip install --extra-index-url https://download.pytorch.org/whl/cpu -e .
 
