@@ -2,8 +2,7 @@
 #   docker build -f docker/Dockerfile -t cosim .
 #   docker run --rm -v "$PWD/out:/out" cosim                  # cosim run on the default scenario
 #   docker run --rm -v "$PWD/out:/out" cosim run --scenario city-3 --seed 7
-# Runs write their MCAP logs under /out/runs/, the mounted folder (live view: add --foxglove and -p 8765:8765
-# with --mavlink-allow-remote / a 0.0.0.0 bind only if you mean it).
+# Runs write their MCAP logs under /out/runs/ (the mounted folder); open them in Foxglove on the host.
 FROM python:3.11-slim
 
 # libsumo links against X11/GL client libraries even when run headless
