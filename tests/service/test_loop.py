@@ -70,14 +70,20 @@ def test_same_seed_same_payloads(tiny, tmp_path):
     assert not all(x.equals(y) for x, y in zip(ta, iter_ticks(c), strict=False))
 
 
-def test_sigkill_leaves_a_recoverable_file(tiny, tmp_path):
-    out = tmp_path / "k.mcap"
+def _start_paced_run(tiny, out: Path) -> subprocess.Popen:
+    """`cosim run` at 20x real time in a subprocess; returns once its log has some ticks in it."""
     cmd = [sys.executable, "-m", "cosim", "run", "--scenario", str(tiny), "--realtime", "20", "--no-mavlink-udp",
            "--policy", "direct", "--out", str(out), "--quiet"]
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and not (out.exists() and out.stat().st_size > 20000):
         time.sleep(0.2)
+    return p
+
+
+def test_sigkill_leaves_a_recoverable_file(tiny, tmp_path):
+    out = tmp_path / "k.mcap"
+    p = _start_paced_run(tiny, out)
     time.sleep(1.5)  # past a flush interval
     p.send_signal(signal.SIGKILL)
     p.wait(timeout=10)
@@ -92,12 +98,7 @@ def test_sigkill_leaves_a_recoverable_file(tiny, tmp_path):
 
 def test_sigterm_finishes_the_file(tiny, tmp_path):
     out = tmp_path / "t.mcap"
-    cmd = [sys.executable, "-m", "cosim", "run", "--scenario", str(tiny), "--realtime", "20", "--no-mavlink-udp",
-           "--policy", "direct", "--out", str(out), "--quiet"]
-    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline and not (out.exists() and out.stat().st_size > 20000):
-        time.sleep(0.2)
+    p = _start_paced_run(tiny, out)
     p.send_signal(signal.SIGTERM)
     p.wait(timeout=20)
     log = open_log(out)  # a finished file: no recovery needed
