@@ -142,11 +142,8 @@ class _MapState:
 
 
 def _radio_params(sc: Scenario, overrides: dict[str, Any]) -> RadioParams:
-    base = {k: getattr(sc.radio, k) for k in ("carrier_ghz", "bandwidth_mhz", "bs_tx_power_dbm", "uav_tx_power_dbm",
-                                              "iot_tx_power_dbm", "noise_figure_db", "m_devices", "power_budget",
-                                              "pathloss")}
-    base.update(overrides)
-    return RadioParams(**base)
+    """The scenario's ``[radio]`` table (same field names) plus env-level overrides (e.g. shadowing)."""
+    return RadioParams(**{**asdict(sc.radio), **overrides})
 
 
 class UrbanEnv(ParallelEnv):
