@@ -5,7 +5,7 @@ Resumable: each (algo, seed) trains in ``--workdir/ALGO-sSEED`` with checkpoints
 continues with ``--resume`` semantics) and, once evaluated, writes
 ``benchmarks/results/fmeac_learning/ALGO-sSEED.json``; finished entries are skipped, so the grid can be
 completed over several separate invocations. ``--report`` only rebuilds the table
-``benchmarks/results/fmeac_learning.md`` from the entries present.
+``benchmarks/results/fmeac_learning.md`` (``--results`` FOLDER: FOLDER.md) from the entries present.
 
     python benchmarks/fmeac_learning.py --steps 8000 --seeds 0 1 2 --jobs 2
 """
@@ -29,7 +29,7 @@ T975 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8
 
 
 def _job(algo: str, seed: int, steps: int, workdir: str, eval_maps: str, eval_episodes: int,
-         pan: str, overrides: dict) -> str:
+         pan: str, overrides: dict, results: str = str(RESULTS)) -> str:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     import torch
 
@@ -65,10 +65,11 @@ def _job(algo: str, seed: int, steps: int, workdir: str, eval_maps: str, eval_ep
     entry = {"algo": algo, "seed": seed, "steps": ck["counters"]["step"], "episodes": ck["counters"]["episode"],
              "train_wall_s": ck["counters"]["wall_s"], "eval_maps": list(maps), "summary": res["summary"],
              "eval": rows, "overrides": overrides, "wall_s_this_call": round(train_s, 1)}
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    tmp = RESULTS / f".{algo}-s{seed}.json.tmp"
+    res_dir = Path(results)
+    res_dir.mkdir(parents=True, exist_ok=True)
+    tmp = res_dir / f".{algo}-s{seed}.json.tmp"
     tmp.write_text(json.dumps(entry, indent=1))
-    os.replace(tmp, RESULTS / f"{algo}-s{seed}.json")
+    os.replace(tmp, res_dir / f"{algo}-s{seed}.json")
     return f"{algo} s{seed}: reward {res['summary']['reward']:.1f} ({time.time() - t0:.0f} s)"
 
 
@@ -91,8 +92,8 @@ def ci95(values: list[float]) -> tuple[float, float]:
     return m, T975.get(n - 1, 1.96) * sd / math.sqrt(n)
 
 
-def report() -> str:
-    entries = [json.loads(p.read_text()) for p in sorted(RESULTS.glob("*.json"))]
+def report(results: Path = RESULTS) -> str:
+    entries = [json.loads(p.read_text()) for p in sorted(results.glob("*.json"))]
     lines = ["# FM-EAC learning benchmark (held-out maps)", "",
              "Trained on `train` (city-0..2), evaluated deterministically on `test` (city-3..9), one episode per "
              "map per seed. Per seed: the mean over the test maps; then mean ± 95% CI (t) over seeds. Reward = "
@@ -124,11 +125,11 @@ def report() -> str:
         lines.append(f"| {e['algo']} s{e['seed']} | {s['reward']:.1f} | {s['reward_secondary']:.1f} | "
                      f"{s['mean_qos']:.3f} | {s['success_rate']:.2f} |")
     text = "\n".join(lines) + "\n"
-    TABLE.write_text(text)
+    results.with_suffix(".md").write_text(text)
     return text
 
 
-def curves(workdir: str) -> None:
+def curves(workdir: str, results: Path = RESULTS) -> None:
     """Training reward curves (episode reward vs env steps, 20-episode bins, mean over seeds) from the run
     folders, as ``benchmarks/results/fmeac_learning_curves.png``."""
     import csv
@@ -160,7 +161,7 @@ def curves(workdir: str) -> None:
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(TABLE.parent / "fmeac_learning_curves.png", dpi=110)
+    fig.savefig(results.parent / f"{results.name}_curves.png", dpi=110)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -174,28 +175,30 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--eval-episodes", type=int, default=1)
     ap.add_argument("--pan-weights", default=str(REPO / "checkpoints" / "pan.pt"))
     ap.add_argument("--set", action="append", default=[], metavar="KEY=JSON", help="algorithm overrides")
+    ap.add_argument("--results", default=str(RESULTS), help="folder of per-run results (table: FOLDER.md)")
     ap.add_argument("--report", action="store_true", help="only rebuild the table")
     args = ap.parse_args(argv)
+    results = Path(args.results)
     if args.report:
-        print(report())
-        curves(args.workdir)
+        print(report(results))
+        curves(args.workdir, results)
         return 0
     overrides = {k: json.loads(v) for k, v in (s.split("=", 1) for s in args.set)}
     todo = []
     for seed in args.seeds:  # seed-major: every algorithm gets seed 0 before any gets seed 1
         for algo in args.algos:
-            p = RESULTS / f"{algo}-s{seed}.json"
+            p = results / f"{algo}-s{seed}.json"
             if p.is_file() and json.loads(p.read_text())["steps"] >= args.steps:
                 continue
             todo.append((algo, seed, args.steps, args.workdir, args.eval_maps, args.eval_episodes,
-                         args.pan_weights, overrides))
+                         args.pan_weights, overrides, str(results)))
     print(f"{len(todo)} runs to do", flush=True)
     ctx = mp.get_context("spawn")
     with ctx.Pool(args.jobs, maxtasksperchild=1) as pool:
         for msg in pool.imap_unordered(_job_star, todo, chunksize=1):
             print(msg, flush=True)
-    print(report())
-    curves(args.workdir)
+    print(report(results))
+    curves(args.workdir, results)
     return 0
 
 
