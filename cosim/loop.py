@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -68,8 +69,12 @@ def read_policy(spec: str | None) -> tuple[Any, str, dict[str, Any] | None]:
     path = Path(spec)
     if not path.is_file():
         raise CosimError("policy checkpoint not found", file=path, field="--policy")
+    import torch
+
     from cosim.fmeac.policy import Policy as FmeacPolicy
 
+    # small nets, one decision per tick: one thread is fastest (more threads contend with SUMO and the radio model)
+    torch.set_num_threads(int(os.environ.get("COSIM_TORCH_THREADS", "1")))
     digest = hashlib.sha256(path.read_bytes()).hexdigest()
     policy = FmeacPolicy.load(path)
     policy.name = str(policy.meta.get("algo", path.stem))
