@@ -83,25 +83,28 @@ def plot_trajectories(env: Any, episode: dict[str, Any], path: str | Path, title
     dsm = world.dsm
     fig = plt.figure(figsize=(8, 7))
     ax = fig.add_subplot(111, projection="3d")
+    ax.computed_zorder = False  # draw BSs and paths over the DSM surface
     ny, nx = dsm.shape
     step = max(1, int(math.ceil(max(nx, ny) / 100)))
     xs, ys = dsm.cell_centres()
     X, Y = np.meshgrid(xs[::step], ys[::step])
     Z = dsm.surface_m[::step, ::step]
     ax.plot_surface(X, Y, Z, cmap="Greys", linewidth=0, antialiased=False, alpha=0.55, rstride=1, cstride=1,
-                    vmin=float(Z.min()), vmax=float(Z.max()) * 1.6 + 1)
+                    vmin=float(Z.min()), vmax=float(Z.max()) * 1.6 + 1, zorder=0)
     bs = world.sites.antenna_xyz_m
     if len(bs):
-        ax.scatter(bs[:, 0], bs[:, 1], bs[:, 2], marker="^", s=50, c="red", depthshade=False, label="BS")
+        ax.scatter(bs[:, 0], bs[:, 1], bs[:, 2], marker="^", s=60, c="red", depthshade=False, label="BS",
+                   zorder=5)
     paths = episode["paths"]
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for i in range(paths.shape[0]):
         c = colors[i % len(colors)]
         p = paths[i]
-        ax.plot(p[:, 0], p[:, 1], p[:, 2], "-", color=c, lw=2, label=f"uav_{i} ({episode['outcomes'][i]})")
-        ax.scatter(*p[0], marker="o", s=40, color=c, depthshade=False)
+        ax.plot(p[:, 0], p[:, 1], p[:, 2], "-", color=c, lw=2, label=f"uav_{i} ({episode['outcomes'][i]})",
+                zorder=6)
+        ax.scatter(*p[0], marker="o", s=40, color=c, depthshade=False, zorder=7)
         d = episode["dest"][i]
-        ax.scatter(*d, marker="*", s=120, color=c, edgecolors="k", depthshade=False)
+        ax.scatter(*d, marker="*", s=120, color=c, edgecolors="k", depthshade=False, zorder=7)
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_zlabel("z (m)")
