@@ -50,23 +50,25 @@ def _small(algo: str, **kw):
     return preset(algo, hidden=(32, 32), batch_size=32, **kw)
 
 
-@pytest.mark.parametrize("algo", ["nfm-eac", "sac", "td3", "ddpg"])
+@pytest.mark.parametrize("algo", ["nfm-eac", "sac", "td3", "ddpg", "eac-td3"])
 def test_presets_update_and_report_per_critic_losses(algo):
     torch.manual_seed(0)
     cfg = _small(algo)
-    a = EAC(cfg, SPEC, NoFeatures())
+    a = EAC(cfg, SPEC, PANFeatures(PointArrayEncoder(latent=4)) if algo == "eac-td3" else NoFeatures())
     buf = _buffer(a.features)
     stats = {}
     for _ in range(3):
         stats.update(a.update(buf.sample(32)))
     names = a.critic_names()
-    expect = {"nfm-eac": ["qp1", "qp2", "qs1", "qs2"], "sac": ["q1", "q2"], "td3": ["q1", "q2"], "ddpg": ["q1"]}[algo]
+    expect = {"nfm-eac": ["qp1", "qp2", "qs1", "qs2"], "sac": ["q1", "q2"], "td3": ["q1", "q2"], "ddpg": ["q1"],
+              "eac-td3": ["qp1", "qp2", "qs1", "qs2"]}[algo]
     assert names == expect
     assert all(np.isfinite(stats[f"loss/{n}"]) for n in names)
     assert "loss/actor" in stats
     if cfg.policy == "gaussian":
         assert stats["alpha"] != 1.0  # the temperature moved (automatic alpha)
-    out = a.act(np.zeros((U, OBS), np.float32), np.zeros((U, 0)), np.arange(U), rng=np.random.default_rng(0))
+    out = a.act(np.zeros((U, OBS), np.float32), np.zeros((U, a.features.dim)), np.arange(U),
+                rng=np.random.default_rng(0))
     assert out.shape == (U, 3 + M) and np.all(np.abs(out) <= 1)
 
 

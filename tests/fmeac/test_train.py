@@ -144,6 +144,15 @@ def test_cli_train_eval_smoke(tiny, tmp_path, capsys):
     data = json.loads((ev / "eval.json").read_text())
     assert data["summary"]["episodes"] == 1 and data["episodes"][0]["steps"] > 0
     assert (ev / "trajectories.png").stat().st_size > 5000
+    # a user-supplied fixed feature matrix through the CLI (the F_env slot is user-definable)
+    fx = tmp_path / "fixed"
+    args = p.parse_args(["train", "--algo", "nfm-eac", "--maps", str(tiny), "--steps", "70", "--out", str(fx),
+                         "--learning-starts", "40", "--no-progress", "--no-tensorboard", "--set", "batch_size=16",
+                         "--set", 'features={"kind": "fixed", "matrix": [[1, 0, 0], [0, 1, 0]]}'])
+    assert args.func(args) == 0
+    pol = Policy.load(fx / "final.pt")
+    assert pol.feature_model.kind == "fixed" and pol.feature_dim == 3
+    np.testing.assert_array_equal(pol.features(None), [[1, 0, 0], [0, 1, 0]])
     # user errors: one line, exit 2
     assert fcli.main(["eval", "--policy", str(tmp_path / "nope.pt"), "--maps", str(tiny)]) == 2
     assert "checkpoint not found" in capsys.readouterr().err
