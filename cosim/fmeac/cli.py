@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -170,19 +169,3 @@ def register(subparsers: argparse._SubParsersAction) -> dict[str, argparse.Argum
     f.add_argument("--no-progress", action="store_true", help="quiet")
     f.set_defaults(func=cmd_train_features)
     return {"train": p, "eval": e, "train-features": f}
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Stand-alone entry (``python -m cosim.fmeac.cli``) until the lead wires :func:`register` in."""
-    parser = argparse.ArgumentParser(prog="cosim")
-    register(parser.add_subparsers(dest="verb", required=True))
-    args = parser.parse_args(argv)
-    try:
-        return int(args.func(args) or 0)
-    except CosimError as exc:
-        print(f"cosim: error: {exc}", file=sys.stderr)
-        return 2
-
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())

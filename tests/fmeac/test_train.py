@@ -154,9 +154,11 @@ def test_cli_train_eval_smoke(tiny, tmp_path, capsys):
     assert pol.feature_model.kind == "fixed" and pol.feature_dim == 3
     np.testing.assert_array_equal(pol.features(None), [[1, 0, 0], [0, 1, 0]])
     # user errors: one line, exit 2
-    assert fcli.main(["eval", "--policy", str(tmp_path / "nope.pt"), "--maps", str(tiny)]) == 2
+    from cosim.cli import main as cosim_main
+
+    assert cosim_main(["eval", "--policy", str(tmp_path / "nope.pt"), "--maps", str(tiny)]) == 2
     assert "checkpoint not found" in capsys.readouterr().err
-    assert fcli.main(["train", "--algo", "sac", "--maps", str(tiny), "--steps", "0"]) == 2
+    assert cosim_main(["train", "--algo", "sac", "--maps", str(tiny), "--steps", "0"]) == 2
     for verb in ("train", "eval", "train-features"):
         with pytest.raises(SystemExit) as e:
             p.parse_args([verb, "--help"])
