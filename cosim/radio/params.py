@@ -7,7 +7,10 @@ from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from typing import Any
 
+from cosim.config import RadioSpec
 from cosim.radio.pathloss import SCENARIOS
+
+_SCENARIO = RadioSpec()
 
 
 @dataclass(frozen=True)
@@ -20,15 +23,16 @@ class RadioParams:
     (TR 36.777 sigma, correlated over ``shadow_corr_m``).
     """
 
-    carrier_ghz: float = 2.0
-    bandwidth_mhz: float = 10.0
-    bs_tx_power_dbm: float = 46.0
-    uav_tx_power_dbm: float = 23.0
-    iot_tx_power_dbm: float = 23.0
-    noise_figure_db: float = 9.0
-    m_devices: int = 5
-    power_budget: float = 1.0
-    pathloss: str = "UMa-AV"
+    # the scenario's [radio] keys: defaults from cosim.config.RadioSpec, the one place they are written
+    carrier_ghz: float = _SCENARIO.carrier_ghz
+    bandwidth_mhz: float = _SCENARIO.bandwidth_mhz
+    bs_tx_power_dbm: float = _SCENARIO.bs_tx_power_dbm
+    uav_tx_power_dbm: float = _SCENARIO.uav_tx_power_dbm
+    iot_tx_power_dbm: float = _SCENARIO.iot_tx_power_dbm
+    noise_figure_db: float = _SCENARIO.noise_figure_db
+    m_devices: int = _SCENARIO.m_devices
+    power_budget: float = _SCENARIO.power_budget
+    pathloss: str = _SCENARIO.pathloss
     panel_rows: int = 8
     panel_cols: int = 8
     etilt_deg: float | None = None
