@@ -11,7 +11,11 @@ One :class:`EAC` class, configured by :class:`EACConfig`:
 - ``policy="gaussian"`` (SAC family, max-entropy, automatic temperature) or ``"deterministic"``
   (TD3 with ``policy_delay=2`` and target smoothing; DDPG: ``critics_per_group=1``, delay 1, no smoothing);
 - ``actor_q="first"``: the actor loss uses Q_P1 + Q_S1 exactly as eq. 6/7 print it; ``"min"``: the min of
-  each pair (the SB3/CleanRL convention).
+  each pair (the SB3/CleanRL convention);
+- ``actor_grad="joint"``: both heads follow the gradient of Q_P + Q_S (the paper's loss); ``"per-task"``
+  (split actor with two critic groups only): the velocity head follows Q_P alone and the power-split head
+  Q_S alone (each critic sees the other head's output detached), so the secondary task's per-step QoS
+  cannot pull the velocity away from the primary task (docs/FMEAC.md, "per-task actor gradients").
 
 Presets: :func:`preset` (``pan-eac``, ``gnn-eac``, ``nfm-eac``, ``pan-oac``, ``gnn-oac``, ``sac``, ``td3``, ``ddpg``,
 ``eac-td3``). Feature models plug in through :mod:`cosim.fmeac.features`; a trainable one (GNN) is updated by
@@ -46,6 +50,7 @@ class EACConfig:
     critic_rewards: tuple[tuple[float, float], ...] = ((1.0, 0.0), (0.0, 1.0))
     critics_per_group: int = 2
     actor_q: str = "first"  # first (paper eq. 6) | min
+    actor_grad: str = "joint"  # joint (paper eq. 6) | per-task (velocity <- Q_P, split <- Q_S)
     soft_target: bool = True  # SAC's -alpha log pi' in the (first group's) target; eq. 1 as printed has none
     gamma: float = 0.99
     xi: float = 0.005  # soft update parameter
@@ -75,6 +80,10 @@ class EACConfig:
             raise CosimError(f"policy must be gaussian or deterministic, got {self.policy!r}")
         if self.actor_q not in ("first", "min"):
             raise CosimError(f"actor_q must be first or min, got {self.actor_q!r}")
+        if self.actor_grad not in ("joint", "per-task"):
+            raise CosimError(f"actor_grad must be joint or per-task, got {self.actor_grad!r}")
+        if self.actor_grad == "per-task" and (self.actor != "split" or len(self.critic_rewards) != 2):
+            raise CosimError("actor_grad=per-task needs the split actor and two critic groups (EAC)")
         self.critic_rewards = tuple(tuple(float(x) for x in w) for w in self.critic_rewards)  # type: ignore[assignment]
         self.hidden = tuple(int(h) for h in self.hidden)
         if isinstance(self.features, dict):
@@ -326,7 +335,9 @@ class EAC(nn.Module):
         if do_actor:
             if not gaussian:
                 a_env, a_pi, logp = self.policy(batch.obs, f, batch.uav, deterministic=True)
-            if cfg.actor_q == "first":  # Q_P1 + Q_S1: only the first member of each group is evaluated
+            if cfg.actor_grad == "per-task" and self.n_split:
+                q_pi = self._q_per_task(batch, a_pi, f)
+            elif cfg.actor_q == "first":  # Q_P1 + Q_S1: only the first member of each group is evaluated
                 q_pi = self.q(batch.obs, a_pi, f, batch.uav, detach=True, members=self.first_members).sum(0)
             else:
                 q_pi = self.pick(self.q(batch.obs, a_pi, f, batch.uav, detach=True), "min").sum(0)  # (B,)
@@ -347,6 +358,22 @@ class EAC(nn.Module):
             self.soft_update()
         stats["alpha"] = self.alpha
         return stats
+
+    def _q_per_task(self, batch: Batch, a_pi: Tensor, f: Tensor) -> Tensor:
+        """Q_P(s, [v, sg(delta)]) + Q_S(s, [sg(v), delta]) (B,): each head gets its own task's gradient."""
+        g = self.n_gauss
+        a_p = torch.cat([a_pi[:, :g], a_pi[:, g:].detach()], -1)
+        a_s = torch.cat([a_pi[:, :g].detach(), a_pi[:, g:]], -1)
+        k = self.cfg.critics_per_group
+        out = []
+        for grp, a in ((0, a_p), (1, a_s)):
+            if self.cfg.actor_q == "first":
+                members = self.first_members[grp: grp + 1]
+                out.append(self.q(batch.obs, a, f, batch.uav, detach=True, members=members)[0])
+            else:
+                members = torch.arange(grp * k, (grp + 1) * k)
+                out.append(self.q(batch.obs, a, f, batch.uav, detach=True, members=members).amin(0))
+        return out[0] + out[1]
 
     def soft_update(self) -> None:
         xi = self.cfg.xi

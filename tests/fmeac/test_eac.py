@@ -113,6 +113,36 @@ def test_actor_loss_uses_q_p1_plus_q_s1_or_the_min():
     assert set(ALGOS) >= {"pan-eac", "gnn-eac", "nfm-eac", "pan-oac", "gnn-oac", "sac"}
 
 
+def test_per_task_actor_gradients_route_q_p_to_the_velocity_and_q_s_to_the_split():
+    torch.manual_seed(0)
+    a = EAC(_small("nfm-eac", actor_grad="per-task"), SPEC, NoFeatures())
+    batch = _buffer(a.features).sample(32)
+    f = torch.zeros(32, 0)
+
+    def grads(q_of):  # d(-q)/d(velocity head, split head) for the actor's action
+        a.actor.zero_grad(set_to_none=True)
+        _, a_pi, _ = a.policy(batch.obs, f, batch.uav, deterministic=True)
+        (-q_of(a_pi).mean()).backward()
+        return a.actor.mu.weight.grad.clone(), a.actor.split.weight.grad.clone()
+
+    def member(i):
+        return lambda a_pi: a.q(batch.obs, a_pi, f, batch.uav, detach=True, members=torch.tensor([i]))[0]
+
+    mu_pt, split_pt = grads(lambda a_pi: a._q_per_task(batch, a_pi, f))
+    mu_p, _ = grads(member(0))  # Q_P1 alone
+    _, split_s = grads(member(2))  # Q_S1 alone
+    mu_joint, split_joint = grads(lambda a_pi: member(0)(a_pi) + member(2)(a_pi))
+    torch.testing.assert_close(mu_pt, mu_p)
+    torch.testing.assert_close(split_pt, split_s)
+    assert not torch.allclose(mu_joint, mu_p) and not torch.allclose(split_joint, split_s)
+    stats = a.update(batch)
+    assert np.isfinite(stats["loss/actor"])
+    with pytest.raises(CosimError):
+        preset("sac", actor_grad="per-task")  # one critic group: nothing to route
+    with pytest.raises(CosimError):
+        preset("nfm-eac", actor_grad="both")
+
+
 def test_gnn_trains_with_the_rl_losses_and_pan_stays_frozen():
     torch.manual_seed(0)
     gnn = GNNFeatures(dim=4, hidden=8)
