@@ -21,10 +21,11 @@ from cosim.radio.links import (
     noise_dbm,
     serving_sinr,
 )
-from cosim.radio.los import SegmentMarcher, SlopeMap
+from cosim.radio.los import SlopeMap
 from cosim.radio.params import RadioParams
 from cosim.radio.pathloss import AERIAL_MIN_H, ShadowFading, aerial_pathloss_db, pathloss_db, shadow_sigma_db
 from cosim.radio.qos import ServiceProcess
+from cosim.radio.walk import CellWalker
 from cosim.world.dsm import DSM
 
 
@@ -97,7 +98,7 @@ class RadioModel:
         elif slope_map.dsm is not dsm or not np.array_equal(slope_map.endpoints_m, static):
             raise ValueError("slope_map was built for another DSM or other static endpoints (see static_endpoints)")
         self.slopes = slope_map
-        self.marcher = SegmentMarcher(dsm)
+        self.walker = CellWalker(dsm)
         # heights above ground of the static ends (the 38.901 fallback needs h_BS)
         ant = self.antennas.xyz_m
         self._h_ant = ant[:, 2] - dsm.ground_at(ant[:, 0], ant[:, 1], 0.0)
@@ -136,24 +137,16 @@ class RadioModel:
             e = self.slopes.endpoints_m
             a = np.repeat(e[None], out.sum(), axis=0).reshape(-1, 3)
             b = np.repeat(uav[out][:, None], len(e), axis=1).reshape(-1, 3)
-            los_s[out] = self.marcher.los(a, b).reshape(-1, len(e))
+            los_s[out] = self.walker.los(a, b).reshape(-1, len(e))
         bs_los = los_s[:, self._ant_site]
         dev_los = np.zeros((n_uav, self.n_dev), bool)
         dev_los[:, : self.n_gd] = los_s[:, self.n_site:]
         mask = np.asarray(pd_mask, bool).reshape(self.n_pd)
         if self.n_pd and mask.any():
-            pd = np.asarray(pd_xyz_m, float).reshape(self.n_pd, 3)
-            j = np.nonzero(mask)[0]
-            a = np.broadcast_to(pd[j][None], (n_uav, len(j), 3)).reshape(-1, 3)
-            b = np.broadcast_to(uav[:, None], (n_uav, len(j), 3)).reshape(-1, 3)
             if self._witness is None or self._witness.shape[0] != n_uav:
                 self._witness = np.full((n_uav, self.n_pd), np.nan)
-                wit = None
-            else:
-                wit = self._witness[:, j].reshape(-1)
-            lo, w = self.marcher.los_witness(a, b, wit)
-            dev_los[:, self.n_gd + j] = lo.reshape(n_uav, len(j))
-            self._witness[:, j] = w.reshape(n_uav, len(j))
+            pd = np.asarray(pd_xyz_m, float).reshape(self.n_pd, 3)
+            self.walker.los_pairs(pd, np.flatnonzero(mask), uav, self._witness, dev_los, self.n_gd)
         return bs_los, dev_los
 
     # -- one tick -------------------------------------------------------------------------------
