@@ -25,6 +25,7 @@ REPO = Path(__file__).resolve().parent.parent
 RESULTS = REPO / "benchmarks" / "results" / "fmeac_learning"
 TABLE = REPO / "benchmarks" / "results" / "fmeac_learning.md"
 ALGOS = ("pan-eac", "gnn-eac", "nfm-eac", "pan-oac", "gnn-oac", "sac")
+REFERENCE = "direct"  # the scripted straight-line controller of cosim.loop (no learning): a reference row
 T975 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262}
 
 
@@ -73,6 +74,43 @@ def _job(algo: str, seed: int, steps: int, workdir: str, eval_maps: str, eval_ep
     return f"{algo} s{seed}: reward {res['summary']['reward']:.1f} ({time.time() - t0:.0f} s)"
 
 
+class _Direct:
+    """:class:`cosim.loop.DirectPolicy` with the evaluation's policy interface (no features)."""
+
+    def __init__(self, env):
+        from cosim.loop import DirectPolicy
+
+        self.inner = DirectPolicy(env)
+
+    def features(self, ent):
+        import numpy as np
+
+        return np.zeros((len(ent["uav"]["xyz"]), 0), np.float32)
+
+    def act(self, obs, ent, features=None):
+        return self.inner.act(obs, ent)
+
+
+def reference(seed: int, eval_maps: str, eval_episodes: int, results: Path) -> str:
+    """The scripted straight-line controller on the test maps with run ``seed``'s evaluation seeds."""
+    from cosim.envs.maps import resolve_maps
+    from cosim.fmeac.evaluate import evaluate
+    from cosim.fmeac.train import make_env
+
+    maps = resolve_maps(eval_maps)
+    env = make_env(",".join(maps), 0)
+    try:
+        res = evaluate(_Direct(env), env, maps, episodes=eval_episodes, seed=1000 + seed)
+    finally:
+        env.close()
+    rows = [{k: v for k, v in r.items() if k not in ("paths", "dest")} for r in res["episodes"]]
+    entry = {"algo": REFERENCE, "seed": seed, "steps": 0, "episodes": 0, "train_wall_s": 0.0,
+             "eval_maps": list(maps), "summary": res["summary"], "eval": rows, "overrides": {}}
+    results.mkdir(parents=True, exist_ok=True)
+    (results / f"{REFERENCE}-s{seed}.json").write_text(json.dumps(entry, indent=1))
+    return f"{REFERENCE} s{seed}: reward {res['summary']['reward']:.1f}"
+
+
 def _job_star(args: tuple) -> str:
     try:
         return _job(*args)
@@ -101,7 +139,7 @@ def report(results: Path = RESULTS) -> str:
              "time over the UAVs that arrived (episodes where none arrived are left out).", "",
              "| algorithm | seeds | env steps | reward | r_hat | QoS | completion (s) | success | train wall (s) |",
              "|---|---|---|---|---|---|---|---|---|"]
-    for algo in ALGOS:
+    for algo in (*ALGOS, REFERENCE):
         es = [e for e in entries if e["algo"] == algo]
         if not es:
             continue
@@ -177,6 +215,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--set", action="append", default=[], metavar="KEY=JSON", help="algorithm overrides")
     ap.add_argument("--results", default=str(RESULTS), help="folder of per-run results (table: FOLDER.md)")
     ap.add_argument("--report", action="store_true", help="only rebuild the table")
+    ap.add_argument("--reference", action="store_true",
+                    help=f"also evaluate the scripted {REFERENCE!r} controller (cosim.loop.DirectPolicy) per seed")
     args = ap.parse_args(argv)
     results = Path(args.results)
     if args.report:
@@ -192,6 +232,9 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             todo.append((algo, seed, args.steps, args.workdir, args.eval_maps, args.eval_episodes,
                          args.pan_weights, overrides, str(results)))
+    if args.reference:
+        for seed in args.seeds:
+            print(reference(seed, args.eval_maps, args.eval_episodes, results), flush=True)
     print(f"{len(todo)} runs to do", flush=True)
     ctx = mp.get_context("spawn")
     with ctx.Pool(args.jobs, maxtasksperchild=1) as pool:
