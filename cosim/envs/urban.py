@@ -26,7 +26,7 @@ battery or leave the task box terminate and leave ``agents``; all are truncated 
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
-from functools import partial
+from functools import lru_cache, partial
 from typing import Any
 
 import numpy as np
@@ -188,6 +188,7 @@ class UrbanEnv(ParallelEnv):
         self._obs_space = spaces.Box(-OBS_CLIP, OBS_CLIP, (self.obs_dim,), np.float32)
         self._act_space = spaces.Box(-1.0, 1.0, (3 + m,), np.float32)
         self._features = np.zeros((self.n_uav, cfg.feature_dim), np.float32)
+        self._not_self = ~np.eye(self.n_uav, dtype=bool)
         self._session: PedestrianSession | None = None
         self._session_map: str | None = None
         self._rng = np.random.default_rng()
@@ -351,16 +352,20 @@ class UrbanEnv(ParallelEnv):
         else:
             term_v = done
             trunc_v = np.full(self.n_uav, truncate) & ~done
-        rewards = {a: float(r[self._index[a]]) for a in agents}
-        terms = {a: bool(term_v[self._index[a]]) for a in agents}
-        truncs = {a: bool(trunc_v[self._index[a]]) for a in agents}
+        # per-agent values as Python scalars, converted once per array
+        r_l, term_l, trunc_l, done_l = r.tolist(), term_v.tolist(), trunc_v.tolist(), done.tolist()
+        qos_l, sinr_l, d_l = cur["qos"].tolist(), tick.sinr_ub_db.tolist(), cur["d_D"].tolist()
+        ec_l, soc_l = self.energy.ec_j.tolist(), self.energy.soc.tolist()
+        rewards: dict[str, float] = {}
+        terms: dict[str, bool] = {}
+        truncs: dict[str, bool] = {}
         infos: dict[str, dict[str, Any]] = {}
         for a in agents:
             i = self._index[a]
-            infos[a] = {"reward_secondary": float(cur["qos"][i]), "qos": float(cur["qos"][i]),
-                        "sinr_ub_db": float(tick.sinr_ub_db[i]), "energy_j": float(self.energy.ec_j[i]),
-                        "battery_frac": float(self.energy.soc[i]), "distance_m": float(cur["d_D"][i])}
-            if done[i] or truncate:
+            rewards[a], terms[a], truncs[a] = r_l[i], term_l[i], trunc_l[i]
+            infos[a] = {"reward_secondary": qos_l[i], "qos": qos_l[i], "sinr_ub_db": sinr_l[i], "energy_j": ec_l[i],
+                        "battery_frac": soc_l[i], "distance_m": d_l[i]}
+            if done_l[i] or truncate:
                 infos[a]["outcome"] = mt.outcome[i] or "timeout"
         if truncate:
             for i in range(self.n_uav):
@@ -448,38 +453,45 @@ class UrbanEnv(ParallelEnv):
         return (self.config.v_xy_mps or t.v_max_h, self.config.v_z_mps or t.v_max_z)
 
     def _decode(self, actions: dict[str, np.ndarray]) -> np.ndarray:
+        """Actions (n, 3 + m) clipped to [-1, 1]; the first bad action in dict order raises ActionError."""
         act = np.zeros((self.n_uav, 3 + self.m))
+        seen: list[tuple[str, np.ndarray]] = []
         for a, v in actions.items():
-            if a not in self._index:
-                raise ActionError(f"unknown agent {a!r} (agents: {', '.join(self.possible_agents)})")
-            arr = np.asarray(v, dtype=np.float64).reshape(-1)
-            if arr.shape != (3 + self.m,):
+            i = self._index.get(a)
+            if i is None or (arr := np.asarray(v, dtype=np.float64).reshape(-1)).shape != (3 + self.m,):
+                _check_finite(seen)  # a non-finite action earlier in the dict is reported first
+                if i is None:
+                    raise ActionError(f"unknown agent {a!r} (agents: {', '.join(self.possible_agents)})")
                 raise ActionError(f"action of {a}: expected shape ({3 + self.m},), got {np.shape(v)}")
-            if not np.isfinite(arr).all():
-                raise ActionError(f"action of {a} contains NaN or inf: {arr.tolist()}")
-            act[self._index[a]] = arr
-        return np.clip(act, -1.0, 1.0)
+            act[i] = arr
+            seen.append((a, arr))
+        if not np.isfinite(act).all():
+            _check_finite(seen)
+        return np.minimum(np.maximum(act, -1.0), 1.0)
 
     def _quantities(self, tick: RadioTick) -> dict[str, np.ndarray]:
         d = self.dest - self.pos
-        d_D = np.linalg.norm(d, axis=1)
+        d_D = np.sqrt((d * d).sum(axis=1))  # = np.linalg.norm(d, axis=1), without its overhead
         h_d = np.abs(d[:, 2])
-        sinr = np.clip(tick.sinr_ub_db, -self.config.sinr_clip_db, self.config.sinr_clip_db)
+        c = self.config.sinr_clip_db
+        sinr = np.minimum(np.maximum(tick.sinr_ub_db, -c), c)
         diff = self.pos[:, None, :] - self.pos[None, :, :]
-        dist = np.linalg.norm(diff, axis=2)
-        others = self.alive[None, :] & ~np.eye(self.n_uav, dtype=bool)
-        dist = np.where(others, dist, np.inf)
+        diff *= diff
+        dist = np.sqrt(diff.sum(axis=2))
+        dist = np.where(self.alive[None, :] & self._not_self, dist, np.inf)
         j = np.argmin(dist, axis=1)
-        d_u = dist[np.arange(self.n_uav), j]
-        return {"d_D": d_D, "h_d": h_d, "sinr": sinr, "qos": tick.qos_total.copy(), "d_u": d_u, "closest": j}
+        d_u = dist.min(axis=1)  # = dist[i, j[i]]
+        return {"d_D": d_D, "h_d": h_d, "sinr": sinr, "qos": tick.qos.sum(axis=1), "d_u": d_u, "closest": j}
 
     def _risk(self, d_u: np.ndarray, z_surface: np.ndarray) -> np.ndarray:
         """Collision-risk penalty P in [0, 1]: the larger of the UAV-UAV and UAV-building proximities."""
         cfg = self.config
-        p_uav = np.clip(1.0 - (d_u - cfg.uav_collision_m) / (cfg.safe_separation_m - cfg.uav_collision_m), 0.0, 1.0)
+        maximum, minimum = np.maximum, np.minimum
+        p_uav = minimum(maximum(1.0 - (d_u - cfg.uav_collision_m) / (cfg.safe_separation_m - cfg.uav_collision_m),
+                                0.0), 1.0)
         clearance = self.pos[:, 2] - np.nan_to_num(z_surface, nan=-np.inf)
-        p_bld = np.clip(1.0 - clearance / cfg.building_clearance_m, 0.0, 1.0)
-        return np.where(self.alive, np.maximum(p_uav, p_bld), 0.0)
+        p_bld = minimum(maximum(1.0 - clearance / cfg.building_clearance_m, 0.0), 1.0)
+        return np.where(self.alive, maximum(p_uav, p_bld), 0.0)
 
     def _observe(self, tick: RadioTick) -> dict[str, np.ndarray]:
         sc = self.current.scenario
@@ -500,28 +512,37 @@ class UrbanEnv(ParallelEnv):
         obs[:, L["closest_uav"]] = rel / scale
         obs[:, L["closest_distance"]] = np.where(has, np.minimum(q["d_u"], scale) / scale, 1.0)[:, None]
         obs[:, L["sinr_ub"]] = (q["sinr"] / 20.0)[:, None]
-        ms = self.current
-        dev_xyz = np.concatenate([ms.gd_xyz, self._pds.xyz])
+        # the m device slots (relative position, path loss, mask), written in place: (n, m, 5) view of obs
+        dev = obs[:, L["devices"]]
+        dev.shape = (n, m, 5)  # a view (raises rather than copy)
         cm = tick.connected_mask
-        col = np.where(cm, tick.connected, 0)
-        drel = np.where(cm[..., None], dev_xyz[col] - self.pos[:, None, :], 0.0) / scale
-        pl = np.where(cm, (np.nan_to_num(tick.link_pathloss_db) - 100.0) / 50.0, 0.0)
-        dev = np.concatenate([drel, pl[..., None], cm[..., None].astype(np.float64)], axis=2)
-        obs[:, L["devices"]] = dev.reshape(n, 5 * m)
+        dev_xyz = np.concatenate([self.current.gd_xyz, self._pds.xyz])
+        dev[..., :3] = np.where(cm[..., None], dev_xyz[np.where(cm, tick.connected, 0)] - self.pos[:, None, :],
+                                0.0) / scale
+        dev[..., 3] = np.where(cm, (tick.link_pathloss_db - 100.0) / 50.0, 0.0)  # NaN on unused slots: masked
+        dev[..., 4] = cm
         obs[:, L["features"]] = self._features
-        np.clip(obs, -OBS_CLIP, OBS_CLIP, out=obs)
+        np.maximum(obs, -OBS_CLIP, out=obs)
+        np.minimum(obs, OBS_CLIP, out=obs)
         obs[~self.alive] = 0.0  # finished UAVs (seen only with keep_finished, or on their last step)
         return {a: obs[self._index[a]].copy() for a in self.agents}
 
 
+def _check_finite(seen: list[tuple[str, np.ndarray]]) -> None:
+    """ActionError for the first (agent, action) pair holding NaN or inf."""
+    for a, arr in seen:
+        if not np.isfinite(arr).all():
+            raise ActionError(f"action of {a} contains NaN or inf: {arr.tolist()}")
+
+
 def _masked_softmax(logits: np.ndarray) -> np.ndarray:
     """Row-wise softmax over finite entries; all-masked rows give zeros."""
-    finite = np.isfinite(logits)
-    mx = np.max(np.where(finite, logits, -np.inf), axis=1, keepdims=True)
+    z = np.where(np.isfinite(logits), logits, -np.inf)
+    mx = z.max(axis=1, keepdims=True)
     mx = np.where(np.isfinite(mx), mx, 0.0)
-    e = np.where(finite, np.exp(np.where(finite, logits, 0.0) - mx), 0.0)
+    e = np.exp(z - mx)  # exactly 0 on the masked entries (exp(-inf))
     s = e.sum(axis=1, keepdims=True)
-    return np.divide(e, s, out=np.zeros_like(e), where=s > 0)
+    return e / np.where(s > 0, s, 1.0)  # all-masked rows: 0 / 1
 
 
 def _max_surface_along(dsm, a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -529,12 +550,29 @@ def _max_surface_along(dsm, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     the smallest clearance along the move, so ``b_z <= result`` iff some sample touches the DSM."""
     d = np.hypot(b[:, 0] - a[:, 0], b[:, 1] - a[:, 1])
     k = max(1, int(np.ceil(d.max() / dsm.res_m)))
-    t = np.linspace(0.0, 1.0, k + 1)
-    p = a[:, None, :] + (b - a)[:, None, :] * t[None, :, None]  # (n, k + 1, 3)
-    margin = dsm.surface_at(p[..., 0], p[..., 1]) - p[..., 2]
+    t = _unit_steps(k)  # np.linspace(0, 1, k + 1)
+    ab = b - a
+    px = a[:, 0:1] + ab[:, 0:1] * t  # (n, k + 1): the samples a + (b - a) t
+    py = a[:, 1:2] + ab[:, 1:2] * t
+    pz = a[:, 2:3] + ab[:, 2:3] * t
+    # dsm.surface_at(px, py) (nearest cell, NaN off the grid) in one flat gather
+    ny, nx = dsm.shape
+    fx = np.floor((px - dsm.x0_m) / dsm.res_m)
+    fy = np.floor((py - dsm.y0_m) / dsm.res_m)
+    inside = (fx >= 0) & (fx < nx) & (fy >= 0) & (fy < ny)
+    cell = np.where(inside, fy * nx + fx, 0.0).astype(np.intp)
+    margin = np.where(inside, dsm.surface_m.reshape(-1)[cell], np.nan) - pz
     # off-map samples (NaN) are ignored: leaving the box is its own event
     worst = np.fmax.reduce(margin, axis=1, initial=-np.inf)
     return b[:, 2] + worst
+
+
+@lru_cache(maxsize=64)
+def _unit_steps(k: int) -> np.ndarray:
+    """np.linspace(0, 1, k + 1), read-only (cached: the move length in cells changes little)."""
+    t = np.linspace(0.0, 1.0, k + 1)
+    t.flags.writeable = False
+    return t
 
 
 def parallel_env(**kwargs: Any) -> UrbanEnv:

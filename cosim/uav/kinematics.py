@@ -11,7 +11,7 @@ def clip_velocity(v: np.ndarray, v_max_h: float, v_max_z: float) -> np.ndarray:
     vh = np.hypot(v[:, 0], v[:, 1])
     scale = np.where(vh > v_max_h, v_max_h / np.maximum(vh, 1e-12), 1.0)
     v[:, :2] *= scale[:, None]
-    v[:, 2] = np.clip(v[:, 2], -v_max_z, v_max_z)
+    v[:, 2] = np.minimum(np.maximum(v[:, 2], -v_max_z), v_max_z)  # = np.clip, cheaper on small arrays
     return v
 
 
