@@ -122,6 +122,7 @@ class Fleet:
         self._by_sysid = {v.sysid: v for v in self.vehicles}
         self._transports: dict[str, Transport] = {}
         self._encoders: dict[tuple[int, str], mavlink2.MAVLink] = {}
+        self._next_due: dict[str, float] = {}  # per transport: the earliest telemetry due (absent = recompute)
         self._frames: deque[Frame] | None = deque(maxlen=record_limit) if record_frames else None
         self.counters = {"frames_overflow": 0, "setpoints_rejected": 0, "splits_rejected": 0, "commands": 0,
                          "commands_refused": 0, "encode_errors": 0}
@@ -149,6 +150,7 @@ class Fleet:
     # ------------------------------------------------------------ set-up
     def _add_transport(self, tr: Transport, rates: dict[str, float]) -> None:
         self._transports[tr.name] = tr
+        self._next_due.pop(tr.name, None)
         now = self._link_now(tr.name)
         for v in self.vehicles:
             v.add_link(tr.name, rates, now)
@@ -197,11 +199,13 @@ class Fleet:
         self.state.set_home(self.state.home if home_enu is None else np.asarray(home_enu, float))
         for v in self.vehicles:
             v.reset()
-        for name in self._transports:
-            now = self._link_now(name)
-            for v in self.vehicles:
-                for entry in v.streams.get(name, {}).values():
-                    entry[1] = now
+        # the sim clock restarts at 0: reschedule the policy link's telemetry; UDP links run on wall time and keep
+        # their schedules (rescheduling them would send every stream of every vehicle at once)
+        now = self._link_now(POLICY_TRANSPORT)
+        for v in self.vehicles:
+            for entry in v.streams.get(POLICY_TRANSPORT, {}).values():
+                entry[1] = now
+        self._next_due.clear()
 
     # ------------------------------------------------------------- state
     def _link_now(self, name: str) -> float:
@@ -327,15 +331,17 @@ class Fleet:
         tr = self._transports[transport]
         st = tr.stats
         st.rx_datagrams += 1
+        by_sysid = self._by_sysid
         for msg in tr.parser.parse(bytes(data), st):
-            src = Source(tr.name, msg.get_srcSystem(), msg.get_srcComponent())
-            if src.sysid in self._by_sysid:
+            header = msg.get_header()
+            src = Source(tr.name, header.srcSystem, header.srcComponent)
+            if src.sysid in by_sysid:
                 st.own_echo += 1
                 continue
             st.rx_frames += 1
             tr.note_client(addr, self._clock())
             target = getattr(msg, "target_system", 0)
-            self._record("in", tr.name, target if target in self._by_sysid else 0, msg.get_msgbuf())
+            self._record("in", tr.name, target if target in by_sysid else 0, msg.get_msgbuf())
             handler = self._handlers.get(msg.get_type())
             if handler is not None:
                 handler(tr, src, addr, msg)
@@ -362,23 +368,28 @@ class Fleet:
             tr.send(data, d)
 
     def _send_telemetry(self, wall: float) -> None:
+        next_due = self._next_due
         for tr in self._transports.values():
             now = self._link_now(tr.name)
+            due = next_due.get(tr.name)
+            if due is not None and now < due:
+                continue  # nothing due on this link (most polls)
+            earliest = math.inf
             dests = None
             for v in self.vehicles:
                 for name, entry in v.streams.get(tr.name, {}).items():
-                    if now < entry[1]:
-                        continue
-                    entry[1] += entry[0]
-                    if entry[1] <= now:
-                        entry[1] = now + entry[0]
-                    if dests is None:
-                        dests = tr.destinations(wall)
-                    if not dests:
-                        continue
-                    msg = v.build(name)
-                    if msg is not None:
-                        self._broadcast(tr, v, msg, dests)
+                    if now >= entry[1]:
+                        entry[1] += entry[0]
+                        if entry[1] <= now:
+                            entry[1] = now + entry[0]
+                        if dests is None:
+                            dests = tr.destinations(wall)
+                        if dests:
+                            msg = v.build(name)
+                            if msg is not None:
+                                self._broadcast(tr, v, msg, dests)
+                    earliest = min(earliest, entry[1])
+            next_due[tr.name] = earliest
 
     def _send_events(self, wall: float) -> None:
         for v in self.vehicles:
@@ -415,6 +426,7 @@ class Fleet:
 
     def _on_command(self, tr: Transport, src: Source, addr: Address | None, m: Any) -> None:
         cmd = Command.from_long(m) if m.get_type() == "COMMAND_LONG" else Command.from_int(m)
+        self._next_due.clear()  # SET_MESSAGE_INTERVAL may change a schedule
         broadcast = cmd.command in (mavlink2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
                                     mavlink2.MAV_CMD_REQUEST_PROTOCOL_VERSION)
         compid = None if broadcast and m.target_system == 0 else m.target_component

@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
-from cosim.mavlink import px4
+from cosim.mavlink import px4, wire
 from cosim.mavlink.px4 import Mode
 from cosim.mavlink.transport import InProcTransport, LinkStats, Parser
 from cosim.mavlink.vehicle import Source
@@ -69,11 +69,19 @@ class PolicyLink:
         self._enc.seq = (self._enc.seq + 1) & 0xFF
         self.stats.tx_frames += 1
 
-    def _setpoint(self, sysid: int, t_ms: int, v: np.ndarray) -> None:
+    def _send_payload(self, msgtype: Any, payload: bytes) -> None:
+        """Frame a payload as ``msgtype`` (the bytes pymavlink would pack) and send it."""
+        enc = self._enc
+        self._tr.to_fleet.append(wire.pack_v2(msgtype.id, msgtype.crc_extra, payload, enc.seq, enc.srcSystem,
+                                              enc.srcComponent))
+        enc.seq = (enc.seq + 1) & 0xFF
+        self.stats.tx_frames += 1
+
+    def _setpoint(self, sysid: int, t_ms: int, v: np.ndarray | list[float]) -> None:
         # ENU -> NED: north = y, east = x, down = -z
-        self._send(mavlink2.MAVLink_set_position_target_local_ned_message(
+        self._send_payload(wire.SETPOINT, wire.setpoint_velocity_payload(
             t_ms, sysid, px4.VEHICLE_COMPID, mavlink2.MAV_FRAME_LOCAL_NED, px4.MASK_VELOCITY,
-            0.0, 0.0, 0.0, float(v[1]), float(v[0]), float(-v[2]), 0.0, 0.0, 0.0, 0.0, 0.0))
+            float(v[1]), float(v[0]), -float(v[2])))
 
     def send_actions(self, vel_enu: np.ndarray, power_split: np.ndarray | None = None) -> None:
         """One tick's action: velocities (n, 3) ENU m/s and, if the fleet has m > 0, the split (n, m).
@@ -91,13 +99,14 @@ class PolicyLink:
             if split.shape != (fl.n, m) or not np.all(np.isfinite(split)):
                 raise ValueError(f"power_split must be a finite ({fl.n}, {m}) array, got shape {split.shape}")
         t_ms = fl.state.time_boot_ms
+        rows = vel.tolist()
+        split32 = None if split is None else split.astype("<f4")
         for i, sysid in enumerate(fl.sysids):
-            self._setpoint(sysid, t_ms, vel[i])
-            if split is not None:
-                for payload in power_split_payloads(t_ms, split[i]):
-                    self._send(mavlink2.MAVLink_tunnel_message(
-                        sysid, px4.VEHICLE_COMPID, px4.TUNNEL_POWER_SPLIT, len(payload),
-                        list(payload.ljust(128, b"\0"))))
+            self._setpoint(sysid, t_ms, rows[i])
+            if split32 is not None:
+                for payload in power_split_payloads(t_ms, split32[i]):
+                    self._send_payload(wire.TUNNEL, wire.tunnel_payload(sysid, px4.VEHICLE_COMPID,
+                                                                        px4.TUNNEL_POWER_SPLIT, payload))
 
     def _command_msg(self, sysid: int, command: int, params: tuple[float, ...]) -> Any:
         p = list(params) + [0.0] * (7 - len(params))

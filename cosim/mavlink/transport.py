@@ -18,6 +18,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from cosim.errors import CosimError
 from cosim.mavlink.signing import Signing, signing_timestamp_now
+from cosim.mavlink.wire import FastDecoder
 
 Address = tuple[str, int]
 
@@ -67,6 +68,7 @@ class Parser:
     def __init__(self, signing: Signing | None = None):
         self._mav = mavlink2.MAVLink(None, 0, 0)
         self._mav.robust_parsing = True
+        self._fast = FastDecoder()  # the setpoints and power splits sent every tick; the rest goes to pymavlink
         self._signing = signing
         self._key = bytes(signing.key) if signing is not None else b""
         self._allowed = signing.allowed_ids if signing is not None else frozenset()
@@ -93,7 +95,9 @@ class Parser:
                     if v2 and data[2] & ~mavlink2.MAVLINK_IFLAG_SIGNED:
                         stats.malformed += 1
                         return out
-                    msg = m.decode(bytearray(data))
+                    msg = self._fast.decode(data) if v2 else None
+                    if msg is None:
+                        msg = m.decode(bytearray(data))
                 except mavlink2.MAVError as exc:
                     msg = mavlink2.MAVLink_bad_data(bytearray(data), exc.message)
                 except Exception:  # noqa: BLE001 - hostile input; drop the datagram

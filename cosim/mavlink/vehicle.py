@@ -22,6 +22,8 @@ from cosim.mavlink import px4
 from cosim.mavlink.px4 import Mode
 from cosim.world.geo import GeoFrame
 
+_SETPOINT_FRAMES = frozenset((1, 7, 8, 9, 12))  # LOCAL_NED, LOCAL_OFFSET_NED, BODY_NED, BODY_OFFSET_NED, BODY_FRD
+_BODY_FRAMES = frozenset((8, 9, 12))
 OFFBOARD_FRESH_S = 0.5  # PX4 refuses OFFBOARD unless a setpoint arrived within ~0.5 s
 LANDED_EPS_M = 0.15  # height above ground below which the vehicle counts as landed
 POS_GAIN = 1.0  # 1/s, P gain of hold / position setpoints / takeoff approach
@@ -46,6 +48,10 @@ class Control(StrEnum):
     LAND = "land"  # AUTO.LAND: descend at MPC_LAND_SPEED, disarm on the ground
     RTL = "rtl"  # AUTO.RTL: climb to RTL_RETURN_ALT, fly home, land
     DISARMED = "disarmed"  # motors off: zero velocity
+
+
+_AUTO_CONTROL = {Mode.HOLD: Control.HOLD, Mode.TAKEOFF: Control.TAKEOFF, Mode.LAND: Control.LAND,
+                 Mode.RTL: Control.RTL}
 
 
 class Source(NamedTuple):
@@ -360,8 +366,7 @@ class Vehicle:
             return Control.DISARMED
         if self.mode is Mode.OFFBOARD:
             return Control.POLICY if self.owner is not None and self.owner == self.policy else Control.OFFBOARD
-        return {Mode.HOLD: Control.HOLD, Mode.TAKEOFF: Control.TAKEOFF, Mode.LAND: Control.LAND,
-                Mode.RTL: Control.RTL}[self.mode]
+        return _AUTO_CONTROL[self.mode]
 
     def velocity_enu(self) -> np.ndarray:
         """The velocity the current mode commands, ENU m/s (zero when disarmed)."""
@@ -428,7 +433,7 @@ class Vehicle:
         """
         mask = int(m.type_mask)
         frame = int(m.coordinate_frame)
-        if frame not in (1, 7, 8, 9, 12):
+        if frame not in _SETPOINT_FRAMES:
             return False
         pos_bits, vel_bits, acc_bits = mask & px4.MASK_POS, mask & px4.MASK_VEL, mask & px4.MASK_ACC
         if acc_bits != px4.MASK_ACC or pos_bits not in (0, px4.MASK_POS) or vel_bits not in (0, px4.MASK_VEL):
@@ -436,26 +441,27 @@ class Vehicle:
         use_pos, use_vel = pos_bits == 0, vel_bits == 0
         if not (use_pos or use_vel):
             return False
-        vals = [m.x, m.y, m.z] * use_pos + [m.vx, m.vy, m.vz] * use_vel
         use_yaw = not mask & px4.MASK_YAW
-        if use_yaw:
-            vals.append(m.yaw)
-        if not all(math.isfinite(v) for v in vals):
+        isfinite = math.isfinite
+        if ((use_vel and not (isfinite(m.vx) and isfinite(m.vy) and isfinite(m.vz)))
+                or (use_pos and not (isfinite(m.x) and isfinite(m.y) and isfinite(m.z)))
+                or (use_yaw and not isfinite(m.yaw))):
             return False
-        body = frame in (8, 9, 12)
-        yaw = self.heading()
-        c, s = math.cos(yaw), math.sin(yaw)
+        if frame in _BODY_FRAMES:  # forward, right, down -> north, east, down
+            yaw = self.heading()
+            c, s = math.cos(yaw), math.sin(yaw)
 
-        def to_enu(a: float, b: float, d: float) -> np.ndarray:
-            if body:  # forward, right, down -> north, east, down
-                a, b = a * c - b * s, a * s + b * c
-            return np.array([b, a, -d], dtype=float)
+            def to_enu(a: float, b: float, d: float) -> np.ndarray:
+                return np.array([a * s + b * c, a * c - b * s, -d], dtype=float)
+        else:
+            def to_enu(a: float, b: float, d: float) -> np.ndarray:
+                return np.array([b, a, -d], dtype=float)
 
         vel = to_enu(m.vx, m.vy, m.vz) if use_vel else np.zeros(3)
         pos = None
         if use_pos:
             pos = to_enu(m.x, m.y, m.z)
-            if frame != 1:
+            if frame != mavlink2.MAV_FRAME_LOCAL_NED:
                 pos = pos + self.pos
         self._sp_seq += 1
         self.setpoints[src] = Setpoint(src, self._link_now(src.transport), self._sp_seq, vel, pos,
@@ -479,8 +485,13 @@ class Vehicle:
         if total != self.state.n_power or (len(payload) - 6) % 4 or k == 0 or first + k > total:
             return False
         vals = np.frombuffer(payload, dtype="<f4", count=k, offset=6).astype(float)
-        if not np.isfinite(vals).all():
+        if not math.isfinite(vals.sum()):  # NaN or inf anywhere (float32 values cannot overflow a float64 sum)
             return False
+        if first == 0 and k == total:  # the whole split in one frame (m <= 30): nothing to assemble
+            self.power_split = vals
+            self.power_split_source = src
+            self._split_pending = None
+            return True
         if first == 0 or self._split_pending is None or self._split_pending[0] != t_ms:
             self._split_pending = (t_ms, np.zeros(total), np.zeros(total, dtype=bool))
         _, buf, have = self._split_pending

@@ -11,11 +11,14 @@ from typing import Any
 
 import numpy as np
 import orjson
+from foxglove_schemas_protobuf.Color_pb2 import Color
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 from foxglove_schemas_protobuf.LinePrimitive_pb2 import LinePrimitive
 from foxglove_schemas_protobuf.LocationFixes_pb2 import LocationFixes
 from foxglove_schemas_protobuf.Log_pb2 import Log
+from foxglove_schemas_protobuf.Point3_pb2 import Point3
 from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud
+from foxglove_schemas_protobuf.SceneEntity_pb2 import SceneEntity
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from google.protobuf.descriptor import FileDescriptor
 from google.protobuf.descriptor_pb2 import FileDescriptorSet
@@ -97,6 +100,62 @@ def restore_nonfinite(arr: np.ndarray, marks: list[list[Any]] | None) -> np.ndar
     return arr
 
 
+# --- protobuf wire format, for messages assembled from cached serialized parts -------------------------
+# Protobuf writes fields in field-number order, and a message's encoding is the concatenation of its fields'
+# encodings; so the parts that never change are serialized once (with the official classes) and only the
+# changing ones per tick. The result is the bytes ``SerializeToString`` gives for the whole message (tested).
+
+def _tag(message_class: Any, field: str) -> int:
+    """The one-byte tag of a length-delimited field (number < 16)."""
+    number = message_class.DESCRIPTOR.fields_by_name[field].number
+    assert number < 16, f"{message_class.__name__}.{field}: tag needs more than one byte"
+    return number << 3 | 2
+
+
+def _varint(n: int) -> bytes:
+    out = bytearray()
+    while n > 0x7F:
+        out.append(n & 0x7F | 0x80)
+        n >>= 7
+    out.append(n)
+    return bytes(out)
+
+
+def _len_field(tag: int, payload: bytes) -> bytes:
+    """A length-delimited field: tag, varint length, payload."""
+    n = len(payload)
+    return (bytes((tag, n)) if n < 0x80 else bytes((tag,)) + _varint(n)) + payload
+
+
+#: one entry of a repeated Point3 field: tag, length, then x, y, z as tagged doubles (29 bytes, no padding)
+_POINT_ENTRY = np.dtype([("tag", "u1"), ("len", "u1"), ("tx", "u1"), ("x", "<f8"), ("ty", "u1"), ("y", "<f8"),
+                         ("tz", "u1"), ("z", "<f8")])
+_POINT_COORD_TAGS = tuple(Point3.DESCRIPTOR.fields_by_name[c].number << 3 | 1 for c in "xyz")  # 64-bit wire type
+
+
+def _point_entries(tag: int, xyz: np.ndarray) -> tuple[bytes, list[int]]:
+    """Rows of ``xyz`` as entries of the repeated Point3 field ``tag``, as protobuf writes them (proto3 leaves out
+    a coordinate that is +0.0); returns the bytes and the offset where each entry starts (plus the end)."""
+    xyz = np.ascontiguousarray(xyz, dtype=np.float64)
+    k = len(xyz)
+    rec = np.empty(k, _POINT_ENTRY)
+    rec["tag"] = tag
+    rec["tx"], rec["ty"], rec["tz"] = _POINT_COORD_TAGS
+    rec["x"], rec["y"], rec["z"] = xyz[:, 0], xyz[:, 1], xyz[:, 2]
+    zero = xyz.view(np.uint64) == 0  # exactly +0.0 (-0.0 is written)
+    if not zero.any():
+        rec["len"] = 27
+        return rec.tobytes(), list(range(0, 29 * k + 1, 29))
+    dropped = zero.sum(axis=1)
+    rec["len"] = 27 - 9 * dropped
+    keep = np.ones((k, 29), dtype=bool)
+    for j, first in enumerate((2, 11, 20)):
+        keep[zero[:, j], first:first + 9] = False
+    starts = np.zeros(k + 1, dtype=np.int64)
+    np.cumsum(29 - 9 * dropped, out=starts[1:])
+    return rec.view(np.uint8).reshape(k, 29)[keep].tobytes(), starts.tolist()
+
+
 def _stamp(ts: Any, ns: int) -> None:
     ts.seconds, ts.nanos = divmod(ns, 1_000_000_000)
 
@@ -124,10 +183,9 @@ def _sinr_rgb(sinr_db: float) -> tuple[float, float, float]:
     return (1.0 - u, u, 0.1)
 
 
-def point_cloud(ns: int, xyz: np.ndarray, ids: np.ndarray) -> bytes:
-    """foxglove.PointCloud in frame ``world`` with float64 x, y, z and uint32 id."""
+def _cloud_layout() -> bytes:
+    """The fixed fields of cosim's point clouds (frame, pose, stride, field layout), serialized once."""
     pc = PointCloud()
-    _stamp(pc.timestamp, ns)
     pc.frame_id = WORLD
     pc.pose.orientation.w = 1.0
     pc.point_stride = POINT_DTYPE.itemsize
@@ -136,12 +194,26 @@ def point_cloud(ns: int, xyz: np.ndarray, ids: np.ndarray) -> bytes:
         f.name = name
         f.offset = off
         f.type = typ  # PackedElementField.NumericType FLOAT64 = 8, UINT32 = 5
+    return pc.SerializeToString()
+
+
+_CLOUD_LAYOUT = _cloud_layout()
+_CLOUD_DATA_TAG = _tag(PointCloud, "data")
+
+
+def point_cloud(ns: int, xyz: np.ndarray, ids: np.ndarray) -> bytes:
+    """foxglove.PointCloud in frame ``world`` with float64 x, y, z and uint32 id.
+
+    Assembled from its serialized parts in field order (timestamp, the fixed layout, data): the bytes protobuf
+    gives for the whole message."""
+    stamp = PointCloud()
+    _stamp(stamp.timestamp, ns)
     buf = np.empty(len(xyz), POINT_DTYPE)
     if len(xyz):
         buf["x"], buf["y"], buf["z"] = xyz[:, 0], xyz[:, 1], xyz[:, 2]
         buf["id"] = ids
-    pc.data = buf.tobytes()
-    return pc.SerializeToString()
+    data = buf.tobytes()
+    return stamp.SerializeToString() + _CLOUD_LAYOUT + (_len_field(_CLOUD_DATA_TAG, data) if data else b"")
 
 
 def decode_point_cloud(data: bytes) -> tuple[np.ndarray, np.ndarray]:
@@ -275,6 +347,19 @@ class TickEncoder:
             t.scale_invariant = True
             _color(t.color, (1.0, 1.0, 1.0))
             self._texts.append(t)
+        # /scene/links, assembled per tick from serialized parts: each entity's frame and id, each line kind's
+        # fixed fields (before the points) and colour (after them)
+        self._link_entity = [SceneEntity(frame_id=WORLD, id=f"links_{i}").SerializeToString() for i in range(n)]
+        head = LinePrimitive(type=LinePrimitive.LINE_LIST, thickness=2.0, scale_invariant=True)
+        head.pose.orientation.w = 1.0
+        self._device_line = head.SerializeToString()
+        head.thickness = 3.0
+        self._serving_line = head.SerializeToString()
+        self._device_color = []
+        for i in range(n):
+            tail = LinePrimitive()
+            _color(tail.color, PALETTE[i % len(PALETTE)], 0.8)
+            self._device_color.append(tail.SerializeToString())
 
     def encode(self, tick: TickRecord, ns: int) -> list[tuple[str, bytes]]:
         """(topic, payload) for every per-tick topic, in the order they are written."""
@@ -313,35 +398,7 @@ class TickEncoder:
             self._texts[i].text = f"{e.id} {modes[i]} {b * 100:.0f}%" if math.isfinite(b) else f"{e.id} {modes[i]}"
         out.append((rt.SCENE_UAVS, self._uavs.SerializeToString()))
 
-        links = SceneUpdate()
-        dev_xyz = np.concatenate([tick.gd_xyz, tick.pd_xyz]) if tick.pd_xyz.size else tick.gd_xyz
-        ant = self.antenna_xyz
-        serving = tick.serving_antenna.tolist()
-        sinr = tick.sinr_ub_db.tolist()
-        for i in range(n):
-            e = links.entities.add()
-            e.timestamp.seconds, e.timestamp.nanos = sec, nsec
-            e.frame_id = WORLD
-            e.id = f"links_{i}"
-            px, py, pz = pos[i]
-            devs = dev_xyz[tick.link_dev[i][tick.link_mask[i]]].tolist()
-            if devs:
-                ln = e.lines.add(type=LinePrimitive.LINE_LIST, thickness=2.0, scale_invariant=True)
-                ln.pose.orientation.w = 1.0
-                _color(ln.color, PALETTE[i % len(PALETTE)], 0.8)
-                pts = ln.points
-                for dx, dy, dz in devs:
-                    pts.add(x=px, y=py, z=pz)
-                    pts.add(x=dx, y=dy, z=dz)
-            k = serving[i]
-            if 0 <= k < len(ant):
-                ln = e.lines.add(type=LinePrimitive.LINE_LIST, thickness=3.0, scale_invariant=True)
-                ln.pose.orientation.w = 1.0
-                _color(ln.color, _sinr_rgb(sinr[i]))
-                ax, ay, az = ant[k].tolist()
-                ln.points.add(x=px, y=py, z=pz)
-                ln.points.add(x=ax, y=ay, z=az)
-        out.append((rt.SCENE_LINKS, links.SerializeToString()))
+        out.append((rt.SCENE_LINKS, self._links(tick, sec, nsec)))
 
         out.append((rt.PD_POINTS, point_cloud(ns, tick.pd_xyz, tick.pd_ids)))
 
@@ -357,6 +414,56 @@ class TickEncoder:
         out.append((rt.RL_STEP, json_exact({**head, "action": tick.action, "r": tick.r, "r_hat": tick.r_hat,
                                            "qos": tick.qos})))
         return out
+
+
+    def _links(self, tick: TickRecord, sec: int, nsec: int) -> bytes:
+        """/scene/links: per UAV an entity ``links_i`` in ``world`` with a LINE_LIST to its connected devices (UAV
+        colour) and a line to its serving antenna (coloured by SINR), as one SceneUpdate."""
+        pos = tick.uav_pos
+        ant = self.antenna_xyz
+        mask = tick.link_mask
+        serving = tick.serving_antenna
+        has_serving = (serving >= 0) & (serving < len(ant))
+        dev_xyz = np.concatenate([tick.gd_xyz, tick.pd_xyz]) if tick.pd_xyz.size else tick.gd_xyz
+        # every line's points as (UAV, other end) pairs: first the device pairs (row-major: UAV by UAV, slot
+        # order), then the serving-antenna pairs; serialized in one go, cut per line below
+        uav_of = np.nonzero(mask)[0]
+        n_pairs = len(uav_of)
+        pairs = np.empty((n_pairs + int(has_serving.sum()), 2, 3))
+        pairs[:n_pairs, 0] = pos[uav_of]
+        pairs[:n_pairs, 1] = dev_xyz[tick.link_dev[mask]]
+        pairs[n_pairs:, 0] = pos[has_serving]
+        pairs[n_pairs:, 1] = ant[serving[has_serving]]
+        data, at = _point_entries(_LINE_POINTS_TAG, pairs.reshape(-1, 3))
+
+        stamp = SceneEntity()
+        stamp.timestamp.seconds, stamp.timestamp.nanos = sec, nsec
+        stamp_bytes = stamp.SerializeToString()
+        n_dev = mask.sum(axis=1).tolist()
+        sinr = tick.sinr_ub_db.tolist()
+        device_pair, serving_pair = 0, n_pairs
+        entities = []
+        for i, has in enumerate(has_serving.tolist()):
+            lines = b""
+            if n_dev[i]:
+                end = device_pair + n_dev[i]
+                lines += _len_field(_ENTITY_LINES_TAG, self._device_line + data[at[2 * device_pair]:at[2 * end]]
+                                    + self._device_color[i])
+                device_pair = end
+            if has:
+                r, g, b = _sinr_rgb(sinr[i])
+                lines += _len_field(_ENTITY_LINES_TAG, self._serving_line
+                                    + data[at[2 * serving_pair]:at[2 * serving_pair + 2]]
+                                    + _len_field(_LINE_COLOR_TAG, Color(r=r, g=g, b=b, a=1.0).SerializeToString()))
+                serving_pair += 1
+            entities.append(_len_field(_UPDATE_ENTITIES_TAG, stamp_bytes + self._link_entity[i] + lines))
+        return b"".join(entities)
+
+
+_LINE_POINTS_TAG = _tag(LinePrimitive, "points")
+_LINE_COLOR_TAG = _tag(LinePrimitive, "color")
+_ENTITY_LINES_TAG = _tag(SceneEntity, "lines")
+_UPDATE_ENTITIES_TAG = _tag(SceneUpdate, "entities")
 
 
 def mavlink_msgid(raw: bytes) -> int:

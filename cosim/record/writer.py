@@ -11,6 +11,7 @@ from __future__ import annotations
 import atexit
 import os
 import signal
+import struct
 import threading
 import weakref
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -18,6 +19,8 @@ from pathlib import Path
 from typing import BinaryIO
 
 import numpy as np
+from mcap.opcode import Opcode
+from mcap.records import MessageIndex
 from mcap.writer import CompressionType, Writer
 
 from cosim import __version__
@@ -40,6 +43,50 @@ def _ns(t_s: float) -> int:
     if not 0 <= ns < 2**63:
         raise ValueError(f"time {t_s!r} s is outside 0..2**63 ns")
     return ns
+
+
+class _Writer(Writer):
+    """mcap's ``Writer`` with a leaner ``add_message``: the same Message record, chunk index and statistics, byte
+    for byte, in one ``struct.pack`` instead of a record object and five writes. It reaches into the Writer's
+    private state; where that is not as expected (another mcap version), it falls back to the stock method."""
+
+    _MESSAGE = struct.Struct("<BQHIQQ")  # opcode, record length, channel id, sequence, log time, publish time
+
+    def __init__(self, *args: object, **kwargs: object):
+        super().__init__(*args, **kwargs)  # type: ignore[arg-type]
+        self._stats = getattr(self, "_Writer__statistics", None)
+        self._chunk = getattr(self, "_Writer__chunk_builder", None)
+        self._limit = getattr(self, "_Writer__chunk_size", None)
+        rw = getattr(self._chunk, "record_writer", None)
+        self._fast = (self._stats is not None and self._limit is not None
+                      and hasattr(self, "_Writer__maybe_finalize_chunk")
+                      and all(hasattr(self._chunk, a) for a in ("message_indices", "num_messages",
+                                                                 "message_start_time", "message_end_time"))
+                      and hasattr(rw, "_buffer")
+                      and all(hasattr(self._stats, a) for a in ("channel_message_counts", "message_count",
+                                                                 "message_start_time", "message_end_time")))
+
+    def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0) -> None:
+        if not self._fast:
+            super().add_message(channel_id, log_time, data, publish_time, sequence)
+            return
+        st, cb = self._stats, self._chunk
+        st.message_start_time = log_time if st.message_count == 0 else min(log_time, st.message_start_time)
+        st.message_end_time = max(log_time, st.message_end_time)
+        st.channel_message_counts[channel_id] += 1
+        st.message_count += 1
+        cb.message_start_time = log_time if cb.num_messages == 0 else min(cb.message_start_time, log_time)
+        cb.message_end_time = max(cb.message_end_time, log_time)
+        index = cb.message_indices.get(channel_id)
+        if index is None:
+            index = cb.message_indices[channel_id] = MessageIndex(channel_id=channel_id, records=[])
+        buf = cb.record_writer._buffer  # replaced whenever a chunk closes
+        index.records.append((log_time, buf.tell()))
+        cb.num_messages += 1
+        buf.write(self._MESSAGE.pack(Opcode.MESSAGE, 22 + len(data), channel_id, sequence, log_time, publish_time))
+        buf.write(data)
+        if buf.tell() > self._limit:
+            self._Writer__maybe_finalize_chunk()
 
 
 class RecorderClosedError(RuntimeError):
@@ -84,7 +131,7 @@ class Recorder:
             self._file: BinaryIO = open(self.path, "wb")  # noqa: SIM115 (closed in close())
         except OSError as exc:
             raise CosimError(f"cannot create the log: {exc.strerror}", file=self.path) from None
-        self._writer = Writer(self._file, chunk_size=chunk_size, compression=_COMPRESSION[compression])
+        self._writer = _Writer(self._file, chunk_size=chunk_size, compression=_COMPRESSION[compression])
         self._writer.start(profile="", library=LIBRARY)
         self._specs: dict[str, tuple[str, str, str, bytes]] = {}
         self._channels = self._register_channels()

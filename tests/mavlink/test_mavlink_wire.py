@@ -1,0 +1,53 @@
+"""cosim.mavlink.wire gives pymavlink's bytes and pymavlink's decoded messages."""
+
+from __future__ import annotations
+
+import random
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+from cosim.mavlink import wire
+
+
+def _fields_equal(a: object, b: object) -> bool:
+    for f in a.get_fieldnames():
+        x, y = getattr(a, f), getattr(b, f)
+        if not (x == y or (x != x and y != y)):  # NaN == NaN
+            return False
+    return True
+
+
+def test_pack_and_decode_match_pymavlink() -> None:
+    rng = random.Random(7)
+    enc = mavlink2.MAVLink(None, 190, 191)
+    ref = mavlink2.MAVLink(None, 0, 0)
+    fast = wire.FastDecoder()
+    for _ in range(500):
+        enc.seq = rng.randrange(256)
+        v = [rng.choice([0.0, -0.0, rng.uniform(-30, 30), float("nan"), float("inf")]) for _ in range(3)]
+        t_ms = rng.randrange(2**32)
+        sp = mavlink2.MAVLink_set_position_target_local_ned_message(t_ms, 3, 1, 1, 3527, 0.0, 0.0, 0.0, *v,
+                                                                    0.0, 0.0, 0.0, 0.0, 0.0)
+        data = bytes(rng.randrange(256) if rng.random() < 0.7 else 0 for _ in range(rng.randrange(129)))
+        tun = mavlink2.MAVLink_tunnel_message(3, 1, 0xC051, len(data), list(data.ljust(128, b"\0")))
+        frames = [(sp.pack(enc), wire.pack_v2(84, 143, wire.setpoint_velocity_payload(t_ms, 3, 1, 1, 3527, *v),
+                                              enc.seq, 190, 191)),
+                  (tun.pack(enc), wire.pack_v2(385, 147, wire.tunnel_payload(3, 1, 0xC051, data), enc.seq, 190, 191))]
+        for theirs, ours in frames:
+            assert ours == theirs
+            a, b = ref.decode(bytearray(theirs)), fast.decode(theirs)
+            assert type(a) is type(b) and _fields_equal(a, b)
+            assert (a.get_msgbuf(), a.get_payload(), a.get_crc(), a._signed) == \
+                (b.get_msgbuf(), b.get_payload(), b.get_crc(), b._signed)
+            assert vars(a.get_header()) == vars(b.get_header())
+            corrupt = bytearray(theirs)
+            corrupt[-1] ^= 0x01
+            assert fast.decode(bytes(corrupt)) is None  # left to pymavlink, which reports the bad CRC
+            assert fast.decode(theirs[:-3]) is None
+
+
+def test_fast_decoder_leaves_other_frames_to_pymavlink() -> None:
+    enc = mavlink2.MAVLink(None, 255, 190)
+    hb = mavlink2.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(enc)
+    assert wire.FastDecoder().decode(hb) is None
+    assert wire.FastDecoder().decode(b"\xfe" + hb[1:]) is None  # MAVLink 1
