@@ -9,8 +9,10 @@ NLoS links stop within a few columns) does far less work than the vectorised rag
 without numpy's per-call overhead on arrays of a few hundred elements.
 
 Walk order per link: with a ``witness`` (the fraction along a -> b of last tick's blocking cell),
-the columns around it first; then the end columns; then the inner columns from the lower end. The
-order only changes how soon a blocked link stops, never the answer.
+the columns around it first, nearest first; then the end columns; then the inner columns from the
+lower end, one ``tile``-wide strip at a time: a strip is skipped when its lowest line height (less
+1e-6 m) is above the highest surface of the tiles (``tile`` x ``tile`` cells) its runs can touch, so
+no cell in it could block. Order and skipping change how soon a link is decided, never the answer.
 """
 
 from __future__ import annotations
@@ -43,8 +45,9 @@ def _column_hit(flat: np.ndarray, st: float, col: float, q0: float, z0: float, m
 
 
 @numba.njit(cache=True)
-def _walk_one(flat: np.ndarray, st: float, nx: float, ny: float, size: float, hmax: float, ua: float, va: float,
-              za: float, ub: float, vb: float, zb: float, w_in: float, wcols: int) -> float:
+def _walk_one(flat: np.ndarray, st: float, nx: float, ny: float, size: float, hmax: float, tiles: np.ndarray,
+              tile: float, ua: float, va: float, za: float, ub: float, vb: float, zb: float, w_in: float,
+              wcols: int) -> float:
     """One segment in grid units: NaN if LoS, else the fraction along a -> b of a blocking cell."""
     nan = np.nan
     virt_a = virt_b = False
@@ -108,20 +111,18 @@ def _walk_one(flat: np.ndarray, st: float, nx: float, ny: float, size: float, hm
     col0 = base + st + c0 + 1.0  # padded column index of column 0
     found = -1.0
     s_a = s_b = 0.0
-    # columns around last tick's blocking point (inner columns only)
+    # columns around last tick's blocking point (inner columns only), from the nearest outwards
     if w_in == w_in and last > 1.0:
         s_w = (1.0 - w_in if swap else w_in) * length
-        k_w = math.floor(s_w + f)
-        k_lo = min(max(k_w - wcols, 1.0), last - 1.0)
-        k_hi = min(max(k_w + wcols, 1.0), last - 1.0)
-        k = k_lo
-        while k <= k_hi:
-            s_a = k - f
-            s_b = min(s_a + 1.0, length)
-            if _column_hit(flat, st, col0 + k, q0, z0, mq, mz, ratio, s_a, s_b, cell_0, cell_1):
-                found = k
-                break
-            k += 1.0
+        k_w = min(max(math.floor(s_w + f), 1.0), last - 1.0)
+        for i in range(2 * wcols + 1):
+            k = k_w + (i + 1) // 2 if i % 2 else k_w - i // 2
+            if 1.0 <= k <= last - 1.0:
+                s_a = k - f
+                s_b = min(s_a + 1.0, length)
+                if _column_hit(flat, st, col0 + k, q0, z0, mq, mz, ratio, s_a, s_b, cell_0, cell_1):
+                    found = k
+                    break
     # the end columns (the only ones holding the endpoint cells), runs clipped to the segment
     if found < 0.0:
         s_a, s_b = 0.0, min(1.0 - f, length)
@@ -131,18 +132,38 @@ def _walk_one(flat: np.ndarray, st: float, nx: float, ny: float, size: float, hm
             s_a, s_b = max(last - f, 0.0), length
             if _column_hit(flat, st, col0 + last, q0, z0, mq, mz, ratio, s_a, s_b, cell_0, cell_1):
                 found = last
-    # the inner columns 1 .. last-1 that meet [lo, hi], from the lower end
+    # the inner columns 1 .. last-1 that meet [lo, hi], from the lower end, one tile-wide strip at a time:
+    # a strip whose lowest line height is above the highest surface of the tiles it crosses is skipped
     if found < 0.0:
         k_lo = max(math.floor(lo + f), 1.0)
         k_hi = min(math.floor(hi + f), last - 1.0)
-        n = int(k_hi - k_lo + 1.0)
-        for i in range(max(n, 0)):
-            k = k_lo + i if z0 <= z1 else k_hi - i
-            s_a = k - f
-            s_b = min(s_a + 1.0, length)  # as in the witness columns: one formula per column
-            if _column_hit(flat, st, col0 + k, q0, z0, mq, mz, ratio, s_a, s_b, cell_0, cell_1):
-                found = k
-                break
+        up = z0 <= z1
+        fr = 0 if xmaj else 1
+        top = tiles.shape[1] - 1
+        k = k_lo if up else k_hi
+        while found < 0.0 and k_lo <= k <= k_hi:
+            t_p = math.floor((c0 + k) / tile)  # tile column of column k (grid column c0 + k)
+            k_end = min(k_hi, (t_p + 1.0) * tile - 1.0 - c0) if up else max(k_lo, t_p * tile - c0)
+            s_0 = min(k, k_end) - f
+            s_1 = min(max(k, k_end) + 1.0 - f, length)
+            q_s, q_e = q0 + s_0 * mq, q0 + s_1 * mq
+            r_lo = min(max(int(math.floor((min(q_s, q_e) - 1e-6) / tile)), 0), top)
+            r_hi = min(max(int(math.floor((max(q_s, q_e) + 1e-6) / tile)), 0), top)
+            i_p = min(max(int(t_p), 0), top)
+            h = tiles[fr, r_lo, i_p]
+            for r in range(r_lo + 1, r_hi + 1):
+                h = max(h, tiles[fr, r, i_p])
+            if h >= min(z0 + s_0 * mz, z0 + s_1 * mz) - 1e-6:  # the strip may hit: test its columns
+                step = 1.0 if up else -1.0
+                for _ in range(int(abs(k_end - k)) + 1):
+                    s_a = k - f
+                    s_b = min(s_a + 1.0, length)  # as in the witness columns: one formula per column
+                    if _column_hit(flat, st, col0 + k, q0, z0, mq, mz, ratio, s_a, s_b, cell_0, cell_1):
+                        found = k
+                        break
+                    k += step
+            if found < 0.0:
+                k = k_end + 1.0 if up else k_end - 1.0
     if found < 0.0:
         return nan
     w = 0.5 * (s_a + s_b) / length
@@ -150,26 +171,27 @@ def _walk_one(flat: np.ndarray, st: float, nx: float, ny: float, size: float, hm
 
 
 @numba.njit(cache=True)
-def _walk_segments(flat: np.ndarray, st: float, nx: float, ny: float, size: float, hmax: float, x0: float,
-                   y0: float, inv_res: float, a: np.ndarray, b: np.ndarray, witness: np.ndarray, wcols: int,
-                   out: np.ndarray) -> None:
+def _walk_segments(flat: np.ndarray, st: float, nx: float, ny: float, size: float, hmax: float, tiles: np.ndarray,
+                   tile: float, x0: float, y0: float, inv_res: float, a: np.ndarray, b: np.ndarray,
+                   witness: np.ndarray, wcols: int, out: np.ndarray) -> None:
     """``out[i]`` = the blocking fraction of segment a[i] -> b[i] (NaN if LoS)."""
     for i in range(a.shape[0]):
-        out[i] = _walk_one(flat, st, nx, ny, size, hmax, (a[i, 0] - x0) * inv_res, (a[i, 1] - y0) * inv_res,
+        out[i] = _walk_one(flat, st, nx, ny, size, hmax, tiles, tile, (a[i, 0] - x0) * inv_res,
+                           (a[i, 1] - y0) * inv_res,
                            a[i, 2], (b[i, 0] - x0) * inv_res, (b[i, 1] - y0) * inv_res, b[i, 2], witness[i], wcols)
 
 
 @numba.njit(cache=True)
-def _walk_pairs(flat: np.ndarray, st: float, nx: float, ny: float, size: float, hmax: float, x0: float,
-                y0: float, inv_res: float, a: np.ndarray, cols: np.ndarray, b: np.ndarray, witness: np.ndarray,
-                wcols: int, los: np.ndarray, off: int) -> None:
+def _walk_pairs(flat: np.ndarray, st: float, nx: float, ny: float, size: float, hmax: float, tiles: np.ndarray,
+                tile: float, x0: float, y0: float, inv_res: float, a: np.ndarray, cols: np.ndarray, b: np.ndarray,
+                witness: np.ndarray, wcols: int, los: np.ndarray, off: int) -> None:
     """The segments a[j] -> b[i] for j in ``cols``: ``witness[i, j]`` (read, then overwritten) is the blocking
     fraction (NaN if LoS) and ``los[i, off + j]`` the LoS flag."""
     for i in range(b.shape[0]):
         ub, vb, zb = (b[i, 0] - x0) * inv_res, (b[i, 1] - y0) * inv_res, b[i, 2]
         for j in cols:
-            w = _walk_one(flat, st, nx, ny, size, hmax, (a[j, 0] - x0) * inv_res, (a[j, 1] - y0) * inv_res,
-                          a[j, 2], ub, vb, zb, witness[i, j], wcols)
+            w = _walk_one(flat, st, nx, ny, size, hmax, tiles, tile, (a[j, 0] - x0) * inv_res,
+                          (a[j, 1] - y0) * inv_res, a[j, 2], ub, vb, zb, witness[i, j], wcols)
             witness[i, j] = w
             los[i, off + j] = w != w
 
@@ -181,7 +203,7 @@ class CellWalker:
     a ``witness`` (the previous tick's blocking fraction, NaN when it was LoS) only saves time.
     """
 
-    def __init__(self, dsm: DSM, witness_cols: int = 5):
+    def __init__(self, dsm: DSM, witness_cols: int = 5, tile: int = 8):
         ny, nx = dsm.shape
         self.dsm = dsm
         side = max(nx, ny) + 2
@@ -191,8 +213,14 @@ class CellWalker:
         # border, so the row stride is one number and cells off the grid are open (as SegmentMarcher)
         self.flat = np.concatenate([pad.ravel(), np.ascontiguousarray(pad.T).ravel()])
         hmax = float(dsm.surface_m.max()) if dsm.surface_m.size else -np.inf
-        self._grid = (self.flat, float(side), float(nx), float(ny), float(pad.size), hmax, float(dsm.x0_m),
-                      float(dsm.y0_m), 1.0 / float(dsm.res_m))
+        # highest surface per tile x tile block, [frame, tile row q, tile column p] in both frames
+        nt = -(-max(nx, ny, 1) // tile)
+        blk = np.full((nt * tile, nt * tile), -np.inf, np.float32)
+        blk[:ny, :nx] = dsm.surface_m
+        t = blk.reshape(nt, tile, nt, tile).max(axis=(1, 3))
+        self.tiles = np.ascontiguousarray(np.stack([t, t.T]))
+        self._grid = (self.flat, float(side), float(nx), float(ny), float(pad.size), hmax, self.tiles, float(tile),
+                      float(dsm.x0_m), float(dsm.y0_m), 1.0 / float(dsm.res_m))
         self.witness_cols = int(witness_cols)
 
     def los(self, a: np.ndarray, b: np.ndarray, witness: np.ndarray | None = None) -> np.ndarray:

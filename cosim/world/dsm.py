@@ -64,21 +64,31 @@ class DSM:
         fx = np.floor((np.asarray(x, float) - self.x0_m) / self.res_m)
         fy = np.floor((np.asarray(y, float) - self.y0_m) / self.res_m)
         inside = (fx >= 0) & (fx < nx) & (fy >= 0) & (fy < ny)
-        ix = np.clip(fx, 0, nx - 1).astype(np.intp)
-        iy = np.clip(fy, 0, ny - 1).astype(np.intp)
+        # np.minimum/maximum = np.clip, with less overhead on the small arrays of a tick
+        ix = np.minimum(np.maximum(fx, 0), nx - 1).astype(np.intp)
+        iy = np.minimum(np.maximum(fy, 0), ny - 1).astype(np.intp)
         return iy, ix, inside
+
+    def _at(self, grid: np.ndarray, x: np.ndarray, y: np.ndarray, outside: float | None) -> np.ndarray:
+        """``grid`` at the points' cells (nearest cell); ``outside`` off the grid (None: the nearest edge cell)."""
+        if outside is not None:
+            iy, ix, inside = self.cell_index(x, y)
+            return np.where(inside, grid[iy, ix], outside)
+        ny, nx = self.shape
+        fx = np.floor((np.asarray(x, float) - self.x0_m) / self.res_m)
+        fy = np.floor((np.asarray(y, float) - self.y0_m) / self.res_m)
+        return grid[np.minimum(np.maximum(fy, 0), ny - 1).astype(np.intp),
+                    np.minimum(np.maximum(fx, 0), nx - 1).astype(np.intp)]
 
     def surface_at(self, x: np.ndarray, y: np.ndarray, outside: float | None = np.nan) -> np.ndarray:
         """Surface height at points (nearest cell, vectorised); ``outside`` off the grid (None: the nearest
         edge cell's value)."""
-        iy, ix, inside = self.cell_index(x, y)
-        return self.surface_m[iy, ix] if outside is None else np.where(inside, self.surface_m[iy, ix], outside)
+        return self._at(self.surface_m, x, y, outside)
 
     def ground_at(self, x: np.ndarray, y: np.ndarray, outside: float | None = np.nan) -> np.ndarray:
         """Terrain height at points (nearest cell, vectorised); ``outside`` off the grid (None: the nearest
         edge cell's value)."""
-        iy, ix, inside = self.cell_index(x, y)
-        return self.ground_m[iy, ix] if outside is None else np.where(inside, self.ground_m[iy, ix], outside)
+        return self._at(self.ground_m, x, y, outside)
 
     def cell_centres(self) -> tuple[np.ndarray, np.ndarray]:
         """1-D x (nx,) and y (ny,) coordinates of cell centres."""

@@ -136,3 +136,16 @@ def test_los_pairs(city):
     walker.los_pairs(dev, cols, uav + [1.0, 0.0, 0.0], wit, los, 3)  # with witnesses
     b2 = b + [1.0, 0.0, 0.0]
     assert np.array_equal(los[:, 3 + cols].ravel(), SegmentMarcher(city).los(a, b2))
+
+
+@pytest.mark.parametrize("tile", [1, 3, 8, 32])
+def test_tile_skipping_is_exact(city, tile):
+    """Skipping column strips over low tiles never changes an answer (any tile size)."""
+    rng = np.random.default_rng(5)
+    n = 4000
+    a = np.column_stack([rng.uniform(-30, 330, (n, 2)), rng.uniform(0, 50, n)])
+    b = np.column_stack([rng.uniform(-30, 330, (n, 2)), rng.uniform(0, 120, n)])
+    b[:300, 2] = a[:300, 2]  # level lines
+    los = CellWalker(city, tile=tile).los(a, b)
+    assert np.array_equal(los, CellWalker(city, tile=1).los(a, b))
+    assert np.array_equal(los, SegmentMarcher(city).los(a, b))
