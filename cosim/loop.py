@@ -276,7 +276,8 @@ class CoSimulation:
         tick = env.radio_tick
         pds = env._pds
         slots = np.nonzero(pds.mask)[0]
-        ids = np.array([self._ids.setdefault(pds.ids[s], len(self._ids)) for s in slots], np.int64)
+        known = self._ids
+        ids = np.array([known.setdefault(pds.ids[s], len(known)) for s in slots.tolist()], np.int64)
         n_gd = len(env.current.gd_xyz)
         # device index in the radio model: GDs, then PD slots; in the record: GDs, then the present PDs in order
         dev_map = np.full(n_gd + len(pds.mask), -1, np.int64)
@@ -288,7 +289,8 @@ class CoSimulation:
         for a, v in rewards.items():
             r[env._index[a]] = v
             r_hat[env._index[a]] = infos[a]["reward_secondary"]
-        modes = np.array([m if env.alive[i] else env.metrics.outcome[i].upper() for i, m in enumerate(cmds.mode)],
+        alive = env.alive.tolist()
+        modes = np.array([m if alive[i] else env.metrics.outcome[i].upper() for i, m in enumerate(cmds.mode)],
                          dtype=object)
         rec = TickRecord(
             t_s=env.t_s, step=self.tick, uav_pos=env.pos, uav_vel=env.vel, uav_battery_frac=env.energy.soc,

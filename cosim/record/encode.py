@@ -300,6 +300,25 @@ def restamp(su: SceneUpdate, ns: int) -> bytes:
     return su.SerializeToString()
 
 
+class Restamper:
+    """A SceneUpdate that changes only in its entities' timestamps, serialized once: ``bytes(ns)`` gives what
+    :func:`restamp` gives, re-serializing only the timestamps."""
+
+    def __init__(self, su: SceneUpdate):
+        self._rest = []
+        for e in su.entities:
+            bare = SceneEntity()
+            bare.CopyFrom(e)
+            bare.ClearField("timestamp")
+            self._rest.append(bare.SerializeToString())
+
+    def bytes(self, ns: int) -> bytes:
+        stamp = SceneEntity()
+        _stamp(stamp.timestamp, ns)
+        head = stamp.SerializeToString()
+        return b"".join(_len_field(_UPDATE_ENTITIES_TAG, head + rest) for rest in self._rest)
+
+
 class TickEncoder:
     """Builds the per-tick payloads from message templates made at the first tick (only the changing
     fields are set per tick); keeps each UAV's last heading (held while hovering)."""
@@ -489,6 +508,6 @@ def log_message(ns: int, text: str, level: int, name: str) -> bytes:
     return msg.SerializeToString()
 
 
-__all__ = ["PALETTE", "POINT_DTYPE", "PROTOBUF_TYPES", "TickEncoder", "WORLD",
+__all__ = ["PALETTE", "POINT_DTYPE", "PROTOBUF_TYPES", "Restamper", "TickEncoder", "WORLD",
            "decode_point_cloud", "file_descriptor_set", "json_bytes", "json_exact", "log_message", "mavlink_json",
            "mavlink_msgid", "point_cloud", "restamp", "restore_nonfinite", "static_scene_update", "uav_frame"]

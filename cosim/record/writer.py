@@ -125,7 +125,7 @@ class Recorder:
         self._last_gd: np.ndarray | None = None
         self._seq: dict[int, int] = {}
         self._encoder = fx.TickEncoder(frame, self.static)
-        self._static_msg = None  # cached SceneUpdate, restamped at each republish
+        self._static_msg: fx.Restamper | None = None  # /scene/static, serialized once, restamped per republish
 
         try:
             self._file: BinaryIO = open(self.path, "wb")  # noqa: SIM115 (closed in close())
@@ -242,8 +242,8 @@ class Recorder:
                 due = ns >= self._next_static_ns
                 if due:
                     if self._static_msg is None:
-                        self._static_msg = fx.static_scene_update(ns, self.static)
-                    self._add(rt.SCENE_STATIC, ns, fx.restamp(self._static_msg, ns))
+                        self._static_msg = fx.Restamper(fx.static_scene_update(ns, self.static))
+                    self._add(rt.SCENE_STATIC, ns, self._static_msg.bytes(ns))
                     self._next_static_ns = ns + _ns(self.static_period_s) if self.static_period_s > 0 else 2**63
                 if due or self._last_gd is None or not np.array_equal(self._last_gd, tk.gd_xyz):
                     self._add(rt.GD_POINTS, ns, fx.point_cloud(ns, tk.gd_xyz, np.arange(len(tk.gd_xyz))))

@@ -107,3 +107,11 @@ def test_assembled_protobuf_matches_the_serializer() -> None:
             _cloud_reference(ns, tick.gd_xyz, np.arange(len(tick.gd_xyz)))
     assert fx.point_cloud(0, np.zeros((0, 3)), np.zeros(0, np.int64)) == _cloud_reference(0, np.zeros((0, 3)),
                                                                                           np.zeros(0, np.int64))
+
+
+def test_restamper_matches_restamp() -> None:
+    scene = synthetic_scene(n_uav=3, n_gd=5, n_building=50).normalized()
+    su = fx.static_scene_update(0, scene)
+    fast = fx.Restamper(su)
+    for ns in (0, 1, 999_999_999, 10_000_000_000, 123_456_789_012):
+        assert fast.bytes(ns) == fx.restamp(su, ns)
