@@ -14,8 +14,10 @@ the world frame is x east, y north, z up.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 #: maximum directional gain of one element, dBi (TR 38.901 Table 7.3-1)
@@ -189,7 +191,25 @@ class SectorAntennas:
 
     def gain_and_distance(self, points_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(gain dBi, d3d m), each (n_pt, n_ant): the same numbers as :meth:`gain_dbi`, computed from
-        the local direction cosines (sin(theta) sin(phi) = y', cos(theta) = z') with fewer trig calls."""
+        the local direction cosines (sin(theta) sin(phi) = y', cos(theta) = z') with fewer trig calls.
+
+        The arithmetic runs in compiled kernels, the trig and log in numpy ufuncs (so the numbers are
+        those of :meth:`gain_and_distance_numpy`, bit for bit)."""
+        p = np.ascontiguousarray(points_m, float).reshape(-1, 3)
+        pn = self.panel
+        cos_s = 0.0 if pn.etilt_deg is None else float(np.cos(np.radians(pn.etilt_deg)))
+        d, zc, x, y, z = _panel_directions(self._rot, self.xyz_m, p)
+        theta = np.arccos(zc)
+        phi = np.arctan2(y, x)
+        att, half = _attenuation_and_phases(theta, phi, z, y, np.pi * pn.d_v, cos_s, np.pi * pn.d_h,
+                                            float(pn.rows), float(pn.cols))
+        np.sin(half, out=half)
+        af = _array_factor(half, float(pn.rows), float(pn.cols), 1.0 / (pn.rows * pn.cols))
+        np.log10(af, out=af)
+        return _gain_db(att, af), d
+
+    def gain_and_distance_numpy(self, points_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`gain_and_distance` in plain numpy (the reference for its tests)."""
         p = np.asarray(points_m, float).reshape(-1, 3)
         v = p[:, None, :] - self.xyz_m[None, :, :]
         loc = np.einsum("akj,paj->kpa", self._rot, v)  # (3, n_pt, n_ant)
@@ -206,3 +226,76 @@ class SectorAntennas:
         af = _dirichlet_fast(np.pi * pn.d_v * (z - cos_s), pn.rows) * _dirichlet_fast(np.pi * pn.d_h * y, pn.cols)
         af *= 1.0 / (pn.rows * pn.cols)
         return ELEMENT_GAIN_DBI - att + np.maximum(10.0 * np.log10(np.maximum(af, 1e-300)), -200.0), d
+
+
+# -- compiled arithmetic of SectorAntennas.gain_and_distance (the numpy steps, in the same order) -----------
+
+@numba.njit(cache=True)
+def _panel_directions(rot: np.ndarray, xyz: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Distance and local direction cosines (n_pt, n_ant) of points seen from each antenna: (d, z clipped to
+    [-1, 1], x', y', z'); z' = 1 at d = 0."""
+    n_pt, n_ant = p.shape[0], xyz.shape[0]
+    d = np.empty((n_pt, n_ant))
+    zc, x, y, z = np.empty_like(d), np.empty_like(d), np.empty_like(d), np.empty_like(d)
+    for i in range(n_pt):
+        for a in range(n_ant):
+            v0, v1, v2 = p[i, 0] - xyz[a, 0], p[i, 1] - xyz[a, 1], p[i, 2] - xyz[a, 2]
+            # the local frame (rows of rot[a]), summed in np.einsum's order from +0.0 (so -0.0 sums give +0.0)
+            l0 = 0.0 + ((rot[a, 0, 0] * v0 + rot[a, 0, 2] * v2) + rot[a, 0, 1] * v1)
+            l1 = 0.0 + ((rot[a, 1, 0] * v0 + rot[a, 1, 2] * v2) + rot[a, 1, 1] * v1)
+            l2 = 0.0 + ((rot[a, 2, 0] * v0 + rot[a, 2, 2] * v2) + rot[a, 2, 1] * v1)
+            dd = math.sqrt(l0 * l0 + l1 * l1 + l2 * l2)
+            inv = 1.0 / max(dd, 1e-12)
+            d[i, a] = dd
+            x[i, a] = l0 * inv
+            y[i, a] = l1 * inv
+            zz = l2 * inv if dd > 0 else 1.0
+            z[i, a] = zz
+            zc[i, a] = min(max(zz, -1.0), 1.0)
+    return d, zc, x, y, z
+
+
+@numba.njit(cache=True)
+def _attenuation_and_phases(theta: np.ndarray, phi: np.ndarray, z: np.ndarray, y: np.ndarray, k_v: float,
+                            cos_s: float, k_h: float, rows: float, cols: float) -> tuple[np.ndarray, np.ndarray]:
+    """Element attenuation (dB, >= 0; Table 7.3-1) from theta = arccos z', phi = atan2(y', x') in radians, and
+    the half phases (4, ...) h_v, rows h_v, h_h, cols h_h of the array factor (eq. 7.3-3)."""
+    c = 12.0 / THETA_3DB_DEG**2
+    att = np.empty_like(theta)
+    half = np.empty((4, *theta.shape))
+    for i in range(theta.shape[0]):
+        for a in range(theta.shape[1]):
+            t = theta[i, a] * (180.0 / np.pi) - 90.0
+            f = phi[i, a] * (180.0 / np.pi)
+            att[i, a] = min(min(c * t * t, SLA_V_DB) + min(c * f * f, A_MAX_DB), A_MAX_DB)
+            h_v = k_v * (z[i, a] - cos_s)
+            h_h = k_h * y[i, a]
+            half[0, i, a] = h_v
+            half[1, i, a] = rows * h_v
+            half[2, i, a] = h_h
+            half[3, i, a] = cols * h_h
+    return att, half
+
+
+@numba.njit(cache=True)
+def _array_factor(sines: np.ndarray, rows: float, cols: float, norm: float) -> np.ndarray:
+    """Normalised array factor (floored at 1e-300) from the sines of :func:`_attenuation_and_phases`."""
+    af = np.empty(sines.shape[1:])
+    for i in range(af.shape[0]):
+        for a in range(af.shape[1]):
+            s = sines[0, i, a]
+            r_v = rows if abs(s) < 1e-9 else sines[1, i, a] / s
+            s = sines[2, i, a]
+            r_h = cols if abs(s) < 1e-9 else sines[3, i, a] / s
+            af[i, a] = max((r_v * r_v) * (r_h * r_h) * norm, 1e-300)
+    return af
+
+
+@numba.njit(cache=True)
+def _gain_db(att: np.ndarray, log_af: np.ndarray) -> np.ndarray:
+    """G_E,max - A + 10 log10 AF (floored at -200 dB in the nulls)."""
+    out = np.empty_like(att)
+    for i in range(att.shape[0]):
+        for a in range(att.shape[1]):
+            out[i, a] = ELEMENT_GAIN_DBI - att[i, a] + max(10.0 * log_af[i, a], -200.0)
+    return out

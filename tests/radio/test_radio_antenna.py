@@ -141,3 +141,24 @@ def test_integrated_one_site(tilt, etilt, gain, sinr):
     assert got == pytest.approx(sinr, abs=1e-3)
     if tilt == 0 and etilt is None:
         assert rx[0] == pytest.approx(-21.127, abs=1e-3)
+
+
+def test_compiled_gain_and_distance_equals_numpy():
+    """The compiled gain_and_distance gives gain_and_distance_numpy's numbers bit for bit (including points at
+    an antenna and straight above it), and gain_dbi's to rounding."""
+    rng = np.random.default_rng(8)
+    for t in range(300):
+        n_ant, n_pt = int(rng.integers(1, 40)), int(rng.integers(1, 9))
+        panel = PanelSpec(int(rng.integers(1, 9)), int(rng.integers(1, 9)), etilt_deg=None if t % 2 else 100.0)
+        ant = SectorAntennas(rng.uniform(0, 800, (n_ant, 3)), rng.uniform(0, 360, n_ant),
+                             rng.uniform(-10, 10, n_ant) if t % 3 else 0.0, panel)
+        p = rng.uniform(-100, 900, (n_pt, 3))
+        if t % 10 == 0:
+            p[0] = ant.xyz_m[0]
+        if t % 7 == 0:
+            p[-1, :2] = ant.xyz_m[-1, :2]
+        g, d = ant.gain_and_distance(p)
+        g_np, d_np = ant.gain_and_distance_numpy(p)
+        assert np.array_equal(g, g_np) and np.array_equal(d, d_np)
+        far = d > 1e-6
+        np.testing.assert_allclose(g[far], ant.gain_dbi(p)[far], atol=1e-9)
