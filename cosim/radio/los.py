@@ -17,8 +17,10 @@ on its roof, a device under a canopy), cells off the grid are open, vertical seg
 from __future__ import annotations
 
 import hashlib
+import math
 from pathlib import Path
 
+import numba
 import numpy as np
 
 from cosim.world.dsm import DSM
@@ -532,7 +534,21 @@ class SlopeMap:
 
         Rows of points off the block are not valid (``inside`` False): test those another way.
         ``d2d_m`` (n_pt, n_e), the horizontal distances, may be passed when already known.
+        float32 maps are looked up by a compiled kernel (the same numbers as the numpy form).
         """
+        if self._cells.dtype != np.float32:
+            return self._los_numpy(points_m, d2d_m)
+        p = np.ascontiguousarray(points_m, float).reshape(-1, 3)
+        los = np.empty((len(p), len(self.endpoints_m)), bool)
+        inside = np.empty(len(p), bool)
+        d2d = np.empty((0, 0)) if d2d_m is None else np.ascontiguousarray(d2d_m, float)
+        dsm = self.dsm
+        _slope_lookup(self._cells, self.endpoints_m, p, d2d, float(dsm.x0_m), float(dsm.y0_m), float(dsm.res_m),
+                      float(self.ix0), float(self.iy0), los, inside)
+        return los, inside
+
+    def _los_numpy(self, points_m: np.ndarray, d2d_m: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`los` in numpy (any map dtype; the reference for the kernel)."""
         p = np.asarray(points_m, float).reshape(-1, 3)
         iy, ix, inside = self.cell_of(p)
         s = self._cells[iy, ix]  # (n_pt, n_e)
@@ -551,3 +567,21 @@ class SlopeMap:
         iy = np.minimum(np.maximum(fy, 0), ny_r - 1).astype(np.intp)
         ix = np.minimum(np.maximum(fx, 0), nx_r - 1).astype(np.intp)
         return iy, ix, inside
+
+
+@numba.njit(cache=True)
+def _slope_lookup(cells: np.ndarray, ends: np.ndarray, p: np.ndarray, d2d: np.ndarray, x0: float, y0: float,
+                  res: float, ix0: float, iy0: float, los: np.ndarray, inside: np.ndarray) -> None:
+    """SlopeMap.los: ``los[i, e] = z_i > z_e + D(e, i) S_e(cell(i))`` (cells clipped to the block), D from
+    ``d2d`` or, when it is empty, hypot of the horizontal offsets."""
+    ny_r, nx_r = cells.shape[0], cells.shape[1]
+    have_d = d2d.shape[0] > 0
+    for i in range(p.shape[0]):
+        fx = math.floor((p[i, 0] - x0) / res) - ix0
+        fy = math.floor((p[i, 1] - y0) / res) - iy0
+        inside[i] = fx >= 0 and fx < nx_r and fy >= 0 and fy < ny_r
+        iy = int(min(max(fy, 0.0), ny_r - 1.0))
+        ix = int(min(max(fx, 0.0), nx_r - 1.0))
+        for e in range(ends.shape[0]):
+            d = d2d[i, e] if have_d else math.hypot(p[i, 0] - ends[e, 0], p[i, 1] - ends[e, 1])
+            los[i, e] = p[i, 2] > ends[e, 2] + d * np.float64(cells[iy, ix, e])

@@ -103,7 +103,6 @@ class RadioModel:
         ant = self.antennas.xyz_m
         self._h_ant = ant[:, 2] - dsm.ground_at(ant[:, 0], ant[:, 1], 0.0)
         self._h_gd = self.gd_xyz_m[:, 2] - dsm.ground_at(self.gd_xyz_m[:, 0], self.gd_xyz_m[:, 1], 0.0)
-        self._static_xy = np.concatenate([sites[:, :2], self.gd_xyz_m[:, :2]])
         self.services = services or ServiceProcess(self.n_dev, self.rng)
         if len(self.services.types) != self.n_dev:
             raise ValueError("services must cover n_gd + n_pd devices")
@@ -130,8 +129,7 @@ class RadioModel:
         """(BS LoS (n_uav, n_ant), device LoS (n_uav, n_dev)) for this tick (absent PDs: False)."""
         uav = np.asarray(uav_xyz_m, float).reshape(-1, 3)
         n_uav = len(uav)
-        d2s = np.hypot(uav[:, None, 0] - self._static_xy[None, :, 0], uav[:, None, 1] - self._static_xy[None, :, 1])
-        los_s, inside = self.slopes.los(uav, d2s)
+        los_s, inside = self.slopes.los(uav)
         if not inside.all():  # UAVs off the map block: march those links
             out = ~inside
             e = self.slopes.endpoints_m

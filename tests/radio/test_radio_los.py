@@ -147,3 +147,19 @@ def test_slope_map_save_load(city, tmp_path, wall):
         np.testing.assert_array_equal(x, y)
     with pytest.raises(ValueError, match="another DSM"):
         SlopeMap.load(tmp_path / "maps.npz", wall)
+
+
+def test_slope_map_kernel_equals_numpy(city):
+    """The compiled float32 lookup gives the numpy form's answers (with and without given distances)."""
+    rng = np.random.default_rng(6)
+    ends = np.concatenate([open_points(rng, city, 4, 1.0), rooftop_sites(rng, city, 3, margin_m=20.0)])
+    for region in (None, (50.0, 60.0, 250.0, 240.0)):
+        sm = SlopeMap(city, ends, region_m=region)
+        uav = _uavs(rng, 3000)
+        uav[:20, 0] = 50.0  # on the block's edges
+        uav[20:40, 1] = 240.0
+        ref, ref_in = sm._los_numpy(uav)
+        got, got_in = sm.los(uav)
+        assert np.array_equal(got, ref) and np.array_equal(got_in, ref_in)
+        d = np.hypot(uav[:, None, 0] - ends[None, :, 0], uav[:, None, 1] - ends[None, :, 1])
+        assert np.array_equal(sm.los(uav, d)[0], ref)
