@@ -7,8 +7,10 @@ with the UAV and pedestrian-device positions. Everything is numpy, vectorised ov
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from cosim.radio.antenna import PanelSpec, SectorAntennas
@@ -84,7 +86,7 @@ class RadioModel:
         self.antennas = SectorAntennas(antenna_xyz_m, antenna_azimuth_deg, downtilt_deg,
                                        PanelSpec(p.panel_rows, p.panel_cols, etilt_deg=p.etilt_deg))
         self.n_ant = len(self.antennas)
-        self.gd_xyz_m = np.asarray(gd_xyz_m, float).reshape(-1, 3)
+        self.gd_xyz_m = np.ascontiguousarray(np.asarray(gd_xyz_m, float).reshape(-1, 3))
         self.n_gd = len(self.gd_xyz_m)
         self.n_pd = int(n_pd)
         self.n_dev = self.n_gd + self.n_pd
@@ -116,12 +118,10 @@ class RadioModel:
 
     def _ground(self, p: np.ndarray) -> np.ndarray:
         """Ground height under points (nearest cell; 0 off the grid)."""
-        ix = np.floor((p[:, 0] - self._gx0) * self._ginv)
-        iy = np.floor((p[:, 1] - self._gy0) * self._ginv)
-        ny, nx = self.dsm.shape
-        inside = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
-        i = (np.minimum(np.maximum(iy, 0), ny - 1) * nx + np.minimum(np.maximum(ix, 0), nx - 1)).astype(np.int64)
-        return np.where(inside, self._gflat[i], 0.0)
+        out = np.empty(len(p))
+        _ground_at(self._gflat, self.dsm.shape[1], self.dsm.shape[0], self._gx0, self._gy0, self._ginv,
+                   np.ascontiguousarray(p, float), out)
+        return out
 
     # -- LoS ------------------------------------------------------------------------------------
 
@@ -168,14 +168,14 @@ class RadioModel:
             self.services.step()
         bs_los, dev_los = self.los(uav, pd, pd_mask)
         h_ut = uav[:, 2] - self._ground(uav)
-        # geometry: antennas (gain from the panel frames) and devices
+        # geometry: antennas (gain from the panel frames) and devices; one path-loss call for both link sets,
+        # d3 (n_uav, n_ant + n_dev)
         gain_bs, d3_bs = self.antennas.gain_and_distance(uav)
-        dev = np.concatenate([self.gd_xyz_m, pd])
-        dv = uav[:, None, :] - dev[None, :, :]
-        dv *= dv
-        d2sq_dev = dv[..., 0] + dv[..., 1]
-        # one path-loss call for both link sets: (n_uav, n_ant + n_dev)
-        d3 = np.concatenate([d3_bs, np.sqrt(d2sq_dev + dv[..., 2])], axis=1)
+        d3 = np.empty((n_uav, self.n_ant + self.n_dev))
+        d3[:, : self.n_ant] = d3_bs
+        d2sq_dev = np.empty((n_uav, self.n_dev))
+        _device_distances(np.ascontiguousarray(uav), self.gd_xyz_m, np.ascontiguousarray(pd), d2sq_dev, d3,
+                          self.n_ant)
         los = np.concatenate([bs_los, dev_los], axis=1)
         if np.all(h_ut > AERIAL_MIN_H[p.pathloss]):
             pl = aerial_pathloss_db(d3, h_ut[:, None], p.carrier_ghz, los, p.pathloss)
@@ -260,3 +260,29 @@ class RadioModel:
         self._witness = None
         self._shadow = None
         self._last_uav = self._last_pd = None
+
+
+@numba.njit(cache=True)
+def _ground_at(flat: np.ndarray, nx: int, ny: int, x0: float, y0: float, inv_res: float, p: np.ndarray,
+               out: np.ndarray) -> None:
+    """Ground height (nearest cell of the flat (ny, nx) grid) under points, 0 off the grid."""
+    for i in range(p.shape[0]):
+        fx = math.floor((p[i, 0] - x0) * inv_res)
+        fy = math.floor((p[i, 1] - y0) * inv_res)
+        inside = fx >= 0 and fx < nx and fy >= 0 and fy < ny
+        out[i] = flat[int(fy) * nx + int(fx)] if inside else 0.0
+
+
+@numba.njit(cache=True)
+def _device_distances(uav: np.ndarray, gd: np.ndarray, pd: np.ndarray, d2sq: np.ndarray, d3: np.ndarray,
+                      off: int) -> None:
+    """Squared horizontal distances (n_uav, n_dev) and 3-D distances (into ``d3[:, off:]``) from every UAV to
+    the GDs then the PDs."""
+    n_gd = gd.shape[0]
+    for i in range(uav.shape[0]):
+        for j in range(n_gd + pd.shape[0]):
+            q = gd[j] if j < n_gd else pd[j - n_gd]
+            dx, dy, dz = uav[i, 0] - q[0], uav[i, 1] - q[1], uav[i, 2] - q[2]
+            h = dx * dx + dy * dy
+            d2sq[i, j] = h
+            d3[i, off + j] = math.sqrt(h + dz * dz)
