@@ -12,6 +12,8 @@ at least LoS. LoS/NLoS itself comes from the DSM (:mod:`cosim.radio.los`); :func
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
 SCENARIOS = ("UMa-AV", "UMi-AV", "RMa-AV")
@@ -73,9 +75,8 @@ def aerial_pathloss_db(d3d: np.ndarray, h_ut: np.ndarray, fc_ghz: float, los: np
     """LoS or NLoS aerial path loss per link in one pass (same numbers as the two functions above)."""
     _check(scenario)
     lg = np.log10(np.maximum(d3d, _MIN_D))
-    lh = np.log10(np.clip(h_ut, AERIAL_MIN_H[scenario], AERIAL_MAX_H))
-    lf = 20.0 * np.log10(fc_ghz)
-    lfs = 20.0 * np.log10(40.0 * np.pi * fc_ghz / 3.0)
+    lh = np.log10(np.minimum(np.maximum(h_ut, AERIAL_MIN_H[scenario]), AERIAL_MAX_H))  # = np.clip
+    lf, lfs = (_frequency_terms if isinstance(fc_ghz, (int, float)) else _frequency_terms.__wrapped__)(fc_ghz)
     if scenario == "UMa-AV":
         pl_los = 28.0 + lf + 22.0 * lg
         nlos = -17.5 + lfs + (46.0 - 7.0 * lh) * lg
@@ -86,6 +87,12 @@ def aerial_pathloss_db(d3d: np.ndarray, h_ut: np.ndarray, fc_ghz: float, los: np
         pl_los = np.maximum(23.9 - 1.8 * lh, 20.0) * lg + lfs
         nlos = -12.0 + lfs + (35.0 - 5.3 * lh) * lg
     return np.where(los, pl_los, np.maximum(nlos, pl_los))
+
+
+@lru_cache(maxsize=16)
+def _frequency_terms(fc_ghz: float) -> tuple[float, float]:
+    """20 log10(fc) and 20 log10(40 pi fc / 3) (the same numpy values, once per carrier)."""
+    return 20.0 * np.log10(fc_ghz), 20.0 * np.log10(40.0 * np.pi * fc_ghz / 3.0)
 
 
 # --- TR 38.901 Table 7.4.1-1 (ground UE) -------------------------------------------------------

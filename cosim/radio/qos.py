@@ -57,9 +57,12 @@ def utility(capacity_bps: np.ndarray, service: np.ndarray,
     tab = _table(services) if table is None else table
     inv_rate, el, a, w, s0 = tab[:, np.asarray(service, np.int64)]
     x = np.maximum(np.asarray(capacity_bps, float), 0.0) * inv_rate
-    u_el = -np.expm1(-np.log(2.0) * x)
+    u_el = -np.expm1(_NEG_LN2 * x)
     u_in = (1.0 / (1.0 + np.exp(-a * (x - 1.0))) - s0) / (1.0 - s0)
     return w * np.where(el > 0, u_el, u_in)
+
+
+_NEG_LN2 = -np.log(2.0)
 
 
 class ServiceProcess:
