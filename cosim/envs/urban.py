@@ -29,6 +29,7 @@ from dataclasses import asdict, dataclass, field
 from functools import lru_cache, partial
 from typing import Any
 
+import numba
 import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
@@ -189,6 +190,10 @@ class UrbanEnv(ParallelEnv):
         self._act_space = spaces.Box(-1.0, 1.0, (3 + m,), np.float32)
         self._features = np.zeros((self.n_uav, cfg.feature_dim), np.float32)
         self._not_self = ~np.eye(self.n_uav, dtype=bool)
+        rw = cfg.reward
+        self._reward_consts = np.array([rw.progress, rw.height, rw.sinr, rw.energy, rw.qos, rw.risk, rw.separation,
+                                        rw.time, rw.arrival, rw.crash, rw.battery, rw.out_of_box,
+                                        cfg.uav_collision_m, cfg.safe_separation_m, cfg.building_clearance_m], float)
         self._session: PedestrianSession | None = None
         self._session_map: str | None = None
         self._rng = np.random.default_rng()
@@ -286,7 +291,6 @@ class UrbanEnv(ParallelEnv):
 
     def _advance(self, vel: np.ndarray, split: np.ndarray, dt: float):
         cfg = self.config
-        rw = cfg.reward
         sc = self.current.scenario
         dsm = self.current.world.dsm
         alive0 = self.alive.copy()
@@ -304,28 +308,16 @@ class UrbanEnv(ParallelEnv):
         energy_j = self.energy.step(vel, dt, self.current.radio.comm_power_w(tick), alive0)
         cur = self._quantities(tick)
         prev = self._prev
-        # events
+        # events, the reward r (paper's seven terms) and the terminal terms, in one compiled pass
         z_surface = _max_surface_along(dsm, old, self.pos)
-        crash_bldg = alive0 & (self.pos[:, 2] <= z_surface)
         x0, y0, x1, y1 = sc.area.bounds
-        out = alive0 & ((self.pos[:, 0] < x0) | (self.pos[:, 0] > x1) | (self.pos[:, 1] < y0) | (self.pos[:, 1] > y1)
-                        | (self.pos[:, 2] < sc.uavs.altitude_min_m) | (self.pos[:, 2] > sc.uavs.altitude_max_m))
-        crash_uav = alive0 & (cur["d_u"] < cfg.uav_collision_m)
-        arrived = alive0 & (cur["d_D"] <= sc.episode.d_end_m) & ~crash_bldg & ~crash_uav
-        battery = alive0 & self.energy.depleted & ~arrived
-        # reward r (paper's seven terms) and the terminal terms
-        energy_kj = energy_j / 1000.0
-        d_safe = cfg.safe_separation_m
-        r = (rw.progress * (prev["d_D"] - cur["d_D"])
-             + rw.height * (prev["h_d"] - cur["h_d"])
-             + rw.sinr * (cur["sinr"] - prev["sinr"])
-             - rw.energy * energy_kj
-             + rw.qos * (cur["qos"] - prev["qos"])
-             + rw.risk * self._risk(cur["d_u"], z_surface)
-             + rw.separation * (np.minimum(cur["d_u"], d_safe) - np.minimum(prev["d_u"], d_safe))
-             + rw.time)
-        r = r + rw.arrival * arrived + rw.crash * (crash_bldg | crash_uav) + rw.battery * battery \
-            + rw.out_of_box * (out & ~crash_bldg & ~crash_uav)
+        box = (x0, y0, x1, y1, sc.uavs.altitude_min_m, sc.uavs.altitude_max_m, sc.episode.d_end_m)
+        r = np.empty(self.n_uav)
+        ev = np.empty((5, self.n_uav), bool)
+        _events_and_reward(self.pos, alive0, z_surface, cur["d_D"], prev["d_D"], cur["h_d"], prev["h_d"],
+                           cur["sinr"], prev["sinr"], cur["qos"], prev["qos"], cur["d_u"], prev["d_u"], energy_j,
+                           self.energy.depleted, np.array(box, float), self._reward_consts, r, ev)
+        crash_bldg, out, crash_uav, arrived, battery = ev
         done = arrived | crash_bldg | crash_uav | battery | out
         truncate = self.t_s >= sc.episode.t_end_s - 1e-9
         # metrics
@@ -483,16 +475,6 @@ class UrbanEnv(ParallelEnv):
         d_u = dist.min(axis=1)  # = dist[i, j[i]]
         return {"d_D": d_D, "h_d": h_d, "sinr": sinr, "qos": tick.qos.sum(axis=1), "d_u": d_u, "closest": j}
 
-    def _risk(self, d_u: np.ndarray, z_surface: np.ndarray) -> np.ndarray:
-        """Collision-risk penalty P in [0, 1]: the larger of the UAV-UAV and UAV-building proximities."""
-        cfg = self.config
-        maximum, minimum = np.maximum, np.minimum
-        p_uav = minimum(maximum(1.0 - (d_u - cfg.uav_collision_m) / (cfg.safe_separation_m - cfg.uav_collision_m),
-                                0.0), 1.0)
-        clearance = self.pos[:, 2] - np.nan_to_num(z_surface, nan=-np.inf)
-        p_bld = minimum(maximum(1.0 - clearance / cfg.building_clearance_m, 0.0), 1.0)
-        return np.where(self.alive, maximum(p_uav, p_bld), 0.0)
-
     def _observe(self, tick: RadioTick) -> dict[str, np.ndarray]:
         sc = self.current.scenario
         x0, y0, x1, y1 = sc.area.bounds
@@ -526,6 +508,42 @@ class UrbanEnv(ParallelEnv):
         np.minimum(obs, OBS_CLIP, out=obs)
         obs[~self.alive] = 0.0  # finished UAVs (seen only with keep_finished, or on their last step)
         return {a: obs[self._index[a]].copy() for a in self.agents}
+
+
+@numba.njit(cache=True)
+def _events_and_reward(pos: np.ndarray, alive: np.ndarray, z_surface: np.ndarray, d_D: np.ndarray, d_D0: np.ndarray,
+                       h_d: np.ndarray, h_d0: np.ndarray, sinr: np.ndarray, sinr0: np.ndarray, qos: np.ndarray,
+                       qos0: np.ndarray, d_u: np.ndarray, d_u0: np.ndarray, energy_j: np.ndarray,
+                       depleted: np.ndarray, box: np.ndarray, k: np.ndarray, r: np.ndarray, ev: np.ndarray) -> None:
+    """Per UAV (``0`` suffix: the previous step): the events ``ev`` = (crash_building, out_of_box, crash_uav,
+    arrived, battery) and the reward ``r`` (see :class:`RewardWeights`; ``k`` holds its weights, then the
+    collision, safe-separation and building-clearance distances; ``box`` the area bounds, altitude range and
+    d_end). The risk penalty P in [0, 1] is the larger of the UAV-UAV and UAV-building proximities."""
+    w_prog, w_h, w_sinr, w_e, w_qos, w_risk, w_sep, w_time, w_arr, w_crash, w_batt, w_out = k[:12]
+    d_col, d_safe, clear = k[12], k[13], k[14]
+    for i in range(len(r)):
+        x, y, z = pos[i, 0], pos[i, 1], pos[i, 2]
+        on = alive[i]
+        crash_b = on and z <= z_surface[i]
+        out = on and (x < box[0] or x > box[2] or y < box[1] or y > box[3] or z < box[4] or z > box[5])
+        crash_u = on and d_u[i] < d_col
+        arrived = on and d_D[i] <= box[6] and not crash_b and not crash_u
+        battery = on and depleted[i] and not arrived
+        # risk: np.nan_to_num(z_surface, nan=-inf) below the UAV, clipped ramps
+        zs = z_surface[i]
+        zs = -np.inf if zs != zs else (1.7976931348623157e308 if zs == np.inf else
+                                       (-1.7976931348623157e308 if zs == -np.inf else zs))
+        p_uav = min(max(1.0 - (d_u[i] - d_col) / (d_safe - d_col), 0.0), 1.0)
+        p_bld = min(max(1.0 - (z - zs) / clear, 0.0), 1.0)
+        risk = max(p_uav, p_bld) if on else 0.0
+        # the seven terms and the step cost, summed in the numpy form's order
+        v = (w_prog * (d_D0[i] - d_D[i]) + w_h * (h_d0[i] - h_d[i]) + w_sinr * (sinr[i] - sinr0[i])
+             - w_e * (energy_j[i] / 1000.0) + w_qos * (qos[i] - qos0[i]) + w_risk * risk
+             + w_sep * (min(d_u[i], d_safe) - min(d_u0[i], d_safe)) + w_time)
+        v = (v + w_arr * (1.0 if arrived else 0.0) + w_crash * (1.0 if crash_b or crash_u else 0.0)
+             + w_batt * (1.0 if battery else 0.0) + w_out * (1.0 if out and not crash_b and not crash_u else 0.0))
+        r[i] = v
+        ev[0, i], ev[1, i], ev[2, i], ev[3, i], ev[4, i] = crash_b, out, crash_u, arrived, battery
 
 
 def _check_finite(seen: list[tuple[str, np.ndarray]]) -> None:
