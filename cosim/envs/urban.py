@@ -25,6 +25,7 @@ battery or leave the task box terminate and leave ``agents``; all are truncated 
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, field
 from functools import lru_cache, partial
 from typing import Any
@@ -568,21 +569,27 @@ def _max_surface_along(dsm, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     the smallest clearance along the move, so ``b_z <= result`` iff some sample touches the DSM."""
     d = np.hypot(b[:, 0] - a[:, 0], b[:, 1] - a[:, 1])
     k = max(1, int(np.ceil(d.max() / dsm.res_m)))
-    t = _unit_steps(k)  # np.linspace(0, 1, k + 1)
-    ab = b - a
-    px = a[:, 0:1] + ab[:, 0:1] * t  # (n, k + 1): the samples a + (b - a) t
-    py = a[:, 1:2] + ab[:, 1:2] * t
-    pz = a[:, 2:3] + ab[:, 2:3] * t
-    # dsm.surface_at(px, py) (nearest cell, NaN off the grid) in one flat gather
+    out = np.empty(len(a))
     ny, nx = dsm.shape
-    fx = np.floor((px - dsm.x0_m) / dsm.res_m)
-    fy = np.floor((py - dsm.y0_m) / dsm.res_m)
-    inside = (fx >= 0) & (fx < nx) & (fy >= 0) & (fy < ny)
-    cell = np.where(inside, fy * nx + fx, 0.0).astype(np.intp)
-    margin = np.where(inside, dsm.surface_m.reshape(-1)[cell], np.nan) - pz
-    # off-map samples (NaN) are ignored: leaving the box is its own event
-    worst = np.fmax.reduce(margin, axis=1, initial=-np.inf)
-    return b[:, 2] + worst
+    _min_clearance(a, b - a, _unit_steps(k), dsm.surface_m.reshape(-1), nx, ny, float(dsm.x0_m), float(dsm.y0_m),
+                   float(dsm.res_m), out)
+    return b[:, 2] + out
+
+
+@numba.njit(cache=True)
+def _min_clearance(a: np.ndarray, ab: np.ndarray, t: np.ndarray, surface: np.ndarray, nx: int, ny: int, x0: float,
+                   y0: float, res: float, out: np.ndarray) -> None:
+    """``out[i]`` = max over the samples a + (b - a) t of (surface at the sample's cell - sample height); samples
+    off the grid are ignored (-inf if all are)."""
+    for i in range(a.shape[0]):
+        worst = -np.inf
+        for j in range(t.shape[0]):
+            px, py, pz = a[i, 0] + ab[i, 0] * t[j], a[i, 1] + ab[i, 1] * t[j], a[i, 2] + ab[i, 2] * t[j]
+            fx = math.floor((px - x0) / res)
+            fy = math.floor((py - y0) / res)
+            if fx >= 0 and fx < nx and fy >= 0 and fy < ny:
+                worst = max(worst, surface[int(fy) * nx + int(fx)] - pz)
+        out[i] = worst
 
 
 @lru_cache(maxsize=64)

@@ -190,3 +190,27 @@ def test_sb3_sac_through_supersuit(tiny):
     assert model.num_timesteps >= 300
     assert model.replay_buffer.size() > 0 and np.isfinite(model.replay_buffer.rewards[:10]).all()
     venv.close()
+
+
+def test_max_surface_along_equals_the_numpy_form():
+    """The compiled sweep under a move gives the numpy form's numbers (samples off the grid ignored)."""
+    from cosim.envs.urban import _max_surface_along
+    from cosim.radio.synthetic import manhattan_dsm
+
+    dsm = manhattan_dsm(np.random.default_rng(1), size_m=300.0)
+
+    def reference(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        k = max(1, int(np.ceil(np.hypot(b[:, 0] - a[:, 0], b[:, 1] - a[:, 1]).max() / dsm.res_m)))
+        p = a[:, None, :] + (b - a)[:, None, :] * np.linspace(0.0, 1.0, k + 1)[None, :, None]
+        return b[:, 2] + np.fmax.reduce(dsm.surface_at(p[..., 0], p[..., 1]) - p[..., 2], axis=1, initial=-np.inf)
+
+    rng = np.random.default_rng(0)
+    for i in range(400):
+        n = int(rng.integers(1, 6))
+        a = np.column_stack([rng.uniform(-30, 330, (n, 2)), rng.uniform(0, 60, n)])
+        b = a + rng.normal(0, [0.3, 5.0, 30.0][i % 3], a.shape)
+        if i % 7 == 0:
+            b = a.copy()
+        if i % 11 == 0:  # wholly off the grid: -inf
+            a[:, 0], b[:, 0] = -50.0, -40.0
+        np.testing.assert_array_equal(_max_surface_along(dsm, a, b), reference(a, b))
