@@ -96,3 +96,23 @@ def test_iot_sinr_hand_case():
 def test_lin_to_db():
     assert lin_to_db(10.0) == pytest.approx(10.0)
     assert lin_to_db(0.0) == -np.inf
+
+
+def test_associate_equals_the_stable_argsort():
+    """The compiled top-m selection orders like np.argsort(-rx, kind="stable"): ties, -inf, +inf, NaN."""
+    from cosim.radio.links import associate_numpy
+
+    rng = np.random.default_rng(0)
+    for t in range(3000):
+        n_uav, n_dev, m = int(rng.integers(1, 6)), int(rng.integers(0, 30)), int(rng.integers(1, 8))
+        rx = rng.normal(-80, 10, (n_uav, n_dev))
+        if t % 3 == 0:
+            rx = np.round(rx / 5) * 5  # ties
+        rx[rng.random(rx.shape) < 0.2] = -np.inf
+        if t % 5 == 0:
+            rx[rng.random(rx.shape) < 0.1] = np.inf
+        if t % 7 == 0:
+            rx[rng.random(rx.shape) < 0.1] = np.nan
+        act = rng.random(n_dev) < 0.8
+        (i1, m1), (i2, m2) = associate(rx, act, m), associate_numpy(rx, act, m)
+        assert np.array_equal(i1, i2) and np.array_equal(m1, m2)
