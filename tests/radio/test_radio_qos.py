@@ -42,3 +42,19 @@ def test_service_process_seeded_and_stationary():
     np.testing.assert_array_equal(frozen.types, t0)
     with pytest.raises(ValueError):
         ServiceProcess(3, np.random.default_rng(0), probs=(0.5, 0.5))
+
+
+def test_compiled_utility_equals_numpy():
+    """utility (compiled arithmetic, numpy exponentials) gives utility_numpy's numbers bit for bit."""
+    from cosim.radio.qos import utility_numpy
+
+    rng = np.random.default_rng(0)
+    for t in range(600):
+        shape = [(4, 4), (7,), (2, 3, 5), ()][t % 4]
+        cap = rng.choice([0, 1e5, 1e6, 2e6, 5e6, 2e7, 1e8]) * rng.random(shape) * 3
+        if t % 5 == 0 and np.ndim(cap):
+            cap.flat[0] = -5.0
+        if t % 9 == 0 and np.ndim(cap):
+            cap.flat[-1] = np.nan
+        svc = rng.integers(0, len(DEFAULT_SERVICES), shape)
+        assert np.array_equal(utility(cap, svc), utility_numpy(cap, svc), equal_nan=True)
