@@ -32,6 +32,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--ticks", type=int, default=600, help="timed ticks per variant (default 600)")
     ap.add_argument("--block", type=int, default=25)
+    ap.add_argument("--writer", choices=("process", "inline"), default="process",
+                    help="MCAP writer: a writer process (default) or inline in the tick")
     args = ap.parse_args()
     import libsumo
 
@@ -39,7 +41,7 @@ def main() -> None:
 
     with tempfile.TemporaryDirectory() as tmp:
         path = build(Path(tmp) / "paper-scale")
-        on = CoSimulation(RunConfig(scenario=str(path), seed=0, out=Path(tmp) / "bench.mcap",
+        on = CoSimulation(RunConfig(scenario=str(path), seed=0, out=Path(tmp) / "bench.mcap", record_writer=args.writer,
                                     endpoints=("gcs=udpout:127.0.0.1:24550", "api=udpout:127.0.0.1:24540")))
         env = on.env
         t_full, t_bare, t_off = [], [], []
@@ -78,7 +80,8 @@ def main() -> None:
         ticks += on.tick
         on.close()
     full, off, bare = (np.median(x) * 1e3 for x in (t_full, t_off, t_bare))
-    print(f"machine: {platform.machine()}, python {platform.python_version()}, 1 thread; {len(t_full)} ticks each")
+    print(f"machine: {platform.machine()}, python {platform.python_version()}, 1 thread; {len(t_full)} ticks each; "
+          f"MCAP writer: {args.writer}")
     print(f"full tick (MAVLink + MCAP on)   median {full:.3f} ms  mean {np.mean(t_full) * 1e3:.3f} ms "
           f"-> {1e3 / full:.0f} ticks/s")
     print(f"tick, MAVLink and MCAP off      median {off:.3f} ms  mean {np.mean(t_off) * 1e3:.3f} ms "

@@ -108,6 +108,7 @@ class RunConfig:
     signing: Any = None  # cosim.mavlink.Signing
     out: Path | None = None  # MCAP file; None = no recording
     foxglove_port: int | None = None  # also serve the run live to Foxglove (WebSocket) on 127.0.0.1:PORT
+    record_writer: str = "process"  # "process": a writer process encodes and writes the MCAP file; "inline": here
     env_config: UrbanConfig = field(default_factory=UrbanConfig)
 
 
@@ -232,7 +233,8 @@ class CoSimulation:
         }
         attachments = [("scenario.toml", "application/toml", ms.scenario.path.read_bytes())]
         out.parent.mkdir(parents=True, exist_ok=True)
-        return Recorder(out, frame=ms.world.frame, static=static, metadata=meta, attachments=attachments)
+        return Recorder(out, frame=ms.world.frame, static=static, metadata=meta, attachments=attachments,
+                        writer=self.cfg.record_writer)
 
     def _publish(self) -> None:
         env = self.env

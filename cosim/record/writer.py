@@ -1,118 +1,170 @@
 """The MCAP recorder: one file per run, chunked and compressed, flushed on a wall-clock interval.
 
-Crash safety: a background thread closes the current chunk and flushes the file every
-``flush_interval_s`` of wall time (only when something was written), so a killed process loses at
-most that interval; :func:`install_signal_handlers` makes SIGTERM/SIGINT finish the file (summary and
-footer) before the process exits; ``cosim record recover`` salvages a file that was never finished.
+By default (``writer="process"``) the file is encoded, compressed and written by a writer process
+(``cosim.record.proc``): the recorder checks each tick, hands it over as one small message and returns, so
+the co-simulation's tick pays only for the checks and the hand-off. ``writer="inline"`` does the same work
+in the caller (same bytes). See docs/RECORDING.md, "Writer process".
+
+Crash safety: every ``flush_interval_s`` of wall time (only when something was written) the current chunk
+is closed and the file flushed, so a killed process loses at most that interval; with the writer process,
+a killed run's writer still writes out everything it was handed. :func:`install_signal_handlers` makes
+SIGTERM/SIGINT finish the file (summary and footer) before the process exits; ``cosim record recover``
+salvages a file that was never finished.
 """
 
 from __future__ import annotations
 
 import atexit
+import contextlib
+import fcntl
 import os
 import signal
-import struct
+import subprocess
+import sys
 import threading
+import warnings
 import weakref
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
-from typing import BinaryIO
+from typing import Any, BinaryIO
 
-import numpy as np
-from mcap.opcode import Opcode
-from mcap.records import MessageIndex
-from mcap.writer import CompressionType, Writer
-
-from cosim import __version__
+import cosim
 from cosim.errors import CosimError
-from cosim.record import encode as fx
-from cosim.record import schemas as js_schemas
+from cosim.record import proc
 from cosim.record import types as rt
+from cosim.record.sink import COMPRESSION, LIBRARY, LOG_LEVELS, FileSink, channel_specs, ns_of, pack_tick
 from cosim.record.types import StaticScene, TickRecord
 from cosim.world.geo import GeoFrame
 
-_COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
-_LOG_LEVELS = {"debug": 1, "info": 2, "warning": 3, "error": 4, "fatal": 5}
+__all__ = ["LIBRARY", "Recorder", "RecorderClosedError", "RecorderError", "install_signal_handlers"]
 
-#: the MCAP Header's library string (no timestamps, so files of equal input are comparable)
-LIBRARY = f"cosim {__version__}"
-
-
-def _ns(t_s: float) -> int:
-    ns = round(float(t_s) * 1e9)
-    if not 0 <= ns < 2**63:
-        raise ValueError(f"time {t_s!r} s is outside 0..2**63 ns")
-    return ns
-
-
-class _Writer(Writer):
-    """mcap's ``Writer`` with a leaner ``add_message``: the same Message record, chunk index and statistics, byte
-    for byte, in one ``struct.pack`` instead of a record object and five writes. It reaches into the Writer's
-    private state; where that is not as expected (another mcap version), it falls back to the stock method."""
-
-    _MESSAGE = struct.Struct("<BQHIQQ")  # opcode, record length, channel id, sequence, log time, publish time
-
-    def __init__(self, *args: object, **kwargs: object):
-        super().__init__(*args, **kwargs)  # type: ignore[arg-type]
-        self._stats = getattr(self, "_Writer__statistics", None)
-        self._chunk = getattr(self, "_Writer__chunk_builder", None)
-        self._limit = getattr(self, "_Writer__chunk_size", None)
-        rw = getattr(self._chunk, "record_writer", None)
-        self._fast = (self._stats is not None and self._limit is not None
-                      and hasattr(self, "_Writer__maybe_finalize_chunk")
-                      and all(hasattr(self._chunk, a) for a in ("message_indices", "num_messages",
-                                                                 "message_start_time", "message_end_time"))
-                      and hasattr(rw, "_buffer")
-                      and all(hasattr(self._stats, a) for a in ("channel_message_counts", "message_count",
-                                                                 "message_start_time", "message_end_time")))
-
-    def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0) -> None:
-        if not self._fast:
-            super().add_message(channel_id, log_time, data, publish_time, sequence)
-            return
-        st, cb = self._stats, self._chunk
-        st.message_start_time = log_time if st.message_count == 0 else min(log_time, st.message_start_time)
-        st.message_end_time = max(log_time, st.message_end_time)
-        st.channel_message_counts[channel_id] += 1
-        st.message_count += 1
-        cb.message_start_time = log_time if cb.num_messages == 0 else min(cb.message_start_time, log_time)
-        cb.message_end_time = max(cb.message_end_time, log_time)
-        index = cb.message_indices.get(channel_id)
-        if index is None:
-            index = cb.message_indices[channel_id] = MessageIndex(channel_id=channel_id, records=[])
-        buf = cb.record_writer._buffer  # replaced whenever a chunk closes
-        index.records.append((log_time, buf.tell()))
-        cb.num_messages += 1
-        buf.write(self._MESSAGE.pack(Opcode.MESSAGE, 22 + len(data), channel_id, sequence, log_time, publish_time))
-        buf.write(data)
-        if buf.tell() > self._limit:
-            self._Writer__maybe_finalize_chunk()
+WRITERS = ("process", "inline")
+_PIPE_BYTES = 1 << 20  # the hand-off pipe's capacity (Linux): ~100 paper-scale ticks of slack for the writer
+_MAX_PENDING = 512  # MAVLink frames / log lines held back for the next tick's hand-off before they go alone
 
 
 class RecorderClosedError(RuntimeError):
     """A write after :meth:`Recorder.close`."""
 
 
+class RecorderError(RuntimeError):
+    """The writer process failed (its traceback is in the message) or ended unexpectedly."""
+
+
+class _WriterProcess:
+    """The recorder's end of the writer process (``cosim.record.proc``): operations out, answers in."""
+
+    def __init__(self, file: BinaryIO, init: dict[str, Any]):
+        r_ops, w_ops = os.pipe()
+        r_back, w_back = os.pipe()
+        with contextlib.suppress(AttributeError, OSError):  # a larger pipe absorbs the writer's hiccups
+            fcntl.fcntl(w_ops, fcntl.F_SETPIPE_SZ, _PIPE_BYTES)  # type: ignore[attr-defined]
+        root = str(Path(cosim.__file__).resolve().parents[1])  # the child imports the same cosim
+        env = {**os.environ, "PYTHONPATH": os.pathsep.join([root, *filter(None, [os.environ.get("PYTHONPATH")])])}
+        fd_file = file.fileno()
+        try:
+            self.proc = subprocess.Popen(
+                [sys.executable, "-c", "import sys; from cosim.record.proc import main; main(sys.argv[1:])",
+                 str(r_ops), str(w_back), str(fd_file)],
+                pass_fds=(r_ops, w_back, fd_file), stdin=subprocess.DEVNULL, env=env, start_new_session=True)
+        except BaseException:
+            for fd in (r_ops, w_ops, r_back, w_back):
+                os.close(fd)
+            raise
+        finally:
+            file.close()  # the writer has its own descriptor
+        os.close(r_ops)
+        os.close(w_back)
+        self._out = open(w_ops, "wb", buffering=1 << 16)  # noqa: SIM115 - closed in close()
+        self._in = open(r_back, "rb", buffering=0)  # noqa: SIM115 - closed by the reader thread
+        self.error: str | None = None
+        self.mirror: Callable[[str, int, bytes], None] | None = None
+        self._acks: dict[int, threading.Event] = {}
+        self._token = 0
+        self._closed = threading.Event()
+        self._reader = threading.Thread(target=self._read, name="cosim-mcap-answers", daemon=True)
+        self._reader.start()
+        self.sync([("init", init)])  # header, metadata and attachments are on disk when the recorder returns
+
+    def _read(self) -> None:
+        try:
+            while (msg := proc.receive(self._in)) is not None:
+                kind = msg[0]
+                if kind == "mirror":
+                    fn = self.mirror
+                    if fn is not None:
+                        for topic, ns, data in msg[1]:
+                            try:
+                                fn(topic, ns, data)
+                            except Exception as exc:  # noqa: BLE001 - reported on the next write
+                                self.error = self.error or f"the live mirror failed: {exc!r}"
+                elif kind == "ack":
+                    ev = self._acks.pop(msg[1], None)
+                    if ev is not None:
+                        ev.set()
+                elif kind == "error":
+                    self.error = self.error or msg[1]
+                elif kind == "closed":
+                    self._closed.set()
+        finally:
+            self._in.close()
+            if not self._closed.is_set() and self.error is None:
+                code = self.proc.poll()
+                self.error = f"the MCAP writer process ended unexpectedly (exit code {code})"
+            for ev in list(self._acks.values()):
+                ev.set()
+            self._closed.set()
+
+    def send(self, ops: list[tuple]) -> None:
+        try:
+            proc.send(self._out, ops)
+        except (BrokenPipeError, ValueError):  # the writer is gone (ValueError: our pipe already closed)
+            self._reader.join(timeout=5)
+            raise RecorderError(self.error or "the MCAP writer process is gone") from None
+
+    def sync(self, ops: list[tuple]) -> None:
+        """Send ``ops`` and a flush, and wait until the writer has done them."""
+        self._token += 1
+        ev = self._acks[self._token] = threading.Event()
+        self.send([*ops, ("flush", self._token)])
+        ev.wait()
+
+    def close(self, ops: list[tuple]) -> None:
+        """Send ``ops`` and ``close``, then wait for the writer to finish the file and exit."""
+        try:
+            with contextlib.suppress(RecorderError):
+                self.send([*ops, ("close",)])
+        finally:
+            with contextlib.suppress(OSError):
+                self._out.close()
+            self._closed.wait()
+            self._reader.join()
+            self.proc.wait()
+
+
 class Recorder:
     """Writes a cosim run to an MCAP file (see docs/RECORDING.md for topics and schemas).
 
     Use as a context manager, or call :meth:`close`. Thread-safe: ``write_mavlink`` may be called
-    from a telemetry thread while the loop calls ``write_tick``.
+    from a telemetry thread while the loop calls ``write_tick``. ``writer="process"`` (default) leaves
+    encoding and writing to a writer process; ``writer="inline"`` does it in the calling thread.
     """
 
     def __init__(self, path: str | os.PathLike[str], *, frame: GeoFrame, static: StaticScene,
                  metadata: Mapping[str, Mapping[str, str]] | None = None,
                  attachments: Iterable[tuple[str, str, bytes]] = (), flush_interval_s: float | None = 1.0,
                  compression: str = "zstd", chunk_size: int = 1 << 20, static_period_s: float = 10.0,
-                 fsync: bool = False, mirror: Callable[[str, int, bytes], None] | None = None):
-        if compression not in _COMPRESSION:
-            raise ValueError(f"compression: expected one of {sorted(_COMPRESSION)}, got {compression!r}")
+                 fsync: bool = False, mirror: Callable[[str, int, bytes], None] | None = None,
+                 writer: str = "process"):
+        if compression not in COMPRESSION:
+            raise ValueError(f"compression: expected one of {sorted(COMPRESSION)}, got {compression!r}")
+        if writer not in WRITERS:
+            raise ValueError(f"writer: expected one of {list(WRITERS)}, got {writer!r}")
         self.path = Path(path)
         self.frame = frame
         self.static = static.normalized()
         self.static_period_s = float(static_period_s)
         self.flush_interval_s = flush_interval_s
-        self._fsync = fsync
         self._lock = threading.Lock()
         self._main = threading.main_thread().ident
         self._busy = 0
@@ -121,33 +173,33 @@ class Recorder:
         self._dirty = False
         self._ticks = 0
         self._last_ns = -1
-        self._next_static_ns = -1
-        self._last_gd: np.ndarray | None = None
-        self._seq: dict[int, int] = {}
-        self._encoder = fx.TickEncoder(frame, self.static)
-        self._static_msg: fx.Restamper | None = None  # /scene/static, serialized once, restamped per republish
-
+        self._n_antennas = len(self.static.antenna_xyz())
+        self._specs = channel_specs()
+        self._pending: list[tuple] = []  # process writer: operations not handed over yet
+        self._mirror: Callable[[str, int, bytes], None] | None = None
+        kwargs = {"static": self.static, "metadata": {str(k): {str(a): str(b) for a, b in v.items()}
+                                                      for k, v in (metadata or {}).items()},
+                  "attachments": [(str(n), str(t), bytes(d)) for n, t, d in attachments], "compression": compression,
+                  "chunk_size": int(chunk_size), "static_period_s": self.static_period_s, "fsync": bool(fsync)}
         try:
-            self._file: BinaryIO = open(self.path, "wb")  # noqa: SIM115 (closed in close())
+            file: BinaryIO = open(self.path, "wb")  # noqa: SIM115 (closed by the sink or the writer process)
         except OSError as exc:
             raise CosimError(f"cannot create the log: {exc.strerror}", file=self.path) from None
-        self._writer = _Writer(self._file, chunk_size=chunk_size, compression=_COMPRESSION[compression])
-        self._writer.start(profile="", library=LIBRARY)
-        self._specs: dict[str, tuple[str, str, str, bytes]] = {}
-        self._channels = self._register_channels()
-        self.mirror = mirror  # gets (topic, log_time_ns, payload) of every message, e.g. a live Foxglove server
-        rec_meta = {"format": rt.FORMAT, "frame_lat0": repr(frame.lat0), "frame_lon0": repr(frame.lon0),
-                    "frame_alt0_m": repr(frame.alt0_m), "world_frame": fx.WORLD,
-                    "static_period_s": repr(self.static_period_s)}
-        self._writer.add_metadata(rt.RECORDING_METADATA, rec_meta)
-        for name, rec in (metadata or {}).items():
-            self._writer.add_metadata(str(name), {str(k): str(v) for k, v in rec.items()})
-        self._writer.add_attachment(create_time=0, log_time=0, name=rt.STATIC_ATTACHMENT,
-                                    media_type="application/json", data=fx.json_bytes(self.static.to_json()))
-        for name, media_type, data in attachments:
-            self._writer.add_attachment(create_time=0, log_time=0, name=str(name), media_type=str(media_type),
-                                        data=bytes(data))
-        self._file.flush()
+        self._sink: FileSink | None = None
+        self._proc: _WriterProcess | None = None
+        if writer == "process":
+            try:
+                self._proc = _WriterProcess(file, {**kwargs, "frame": (frame.lat0, frame.lon0, frame.alt0_m)})
+            except OSError as exc:  # no subprocess here (a sandbox, resource limits): write inline
+                warnings.warn(f"cannot start the MCAP writer process ({exc}); writing inline", RuntimeWarning,
+                              stacklevel=2)
+                writer = "inline"
+                file = open(self.path, "wb")  # noqa: SIM115
+        if writer == "inline":
+            self._sink = FileSink(file, frame=frame, **kwargs)  # type: ignore[arg-type]
+        self.writer = writer
+        if mirror is not None:
+            self.mirror = mirror  # gets (topic, log_time_ns, payload) of every message, e.g. a live Foxglove server
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         if flush_interval_s:
@@ -157,59 +209,28 @@ class Recorder:
         atexit.register(self._atexit)
 
     # --- setup ---------------------------------------------------------------------------------
-    def _register_channels(self) -> dict[str, int]:
-        w = self._writer
-        proto_ids: dict[str, int] = {}
-
-        schemas: dict[int, tuple[str, str, bytes]] = {}
-
-        def proto(name: str) -> int:
-            if name not in proto_ids:
-                data = fx.file_descriptor_set(fx.PROTOBUF_TYPES[name])
-                proto_ids[name] = w.register_schema(name, "protobuf", data)
-                schemas[proto_ids[name]] = (name, "protobuf", data)
-            return proto_ids[name]
-
-        def js(schema: dict) -> int:
-            data = js_schemas.schema_bytes(schema)
-            sid = w.register_schema(schema["title"], "jsonschema", data)
-            schemas[sid] = (schema["title"], "jsonschema", data)
-            return sid
-
-        mav = js(js_schemas.MAVLINK_FRAME)
-        spec = [
-            (rt.SCENE_STATIC, "protobuf", proto("foxglove.SceneUpdate")),
-            (rt.GD_POINTS, "protobuf", proto("foxglove.PointCloud")),
-            (rt.TF, "protobuf", proto("foxglove.FrameTransforms")),
-            (rt.UAV_GPS, "protobuf", proto("foxglove.LocationFixes")),
-            (rt.SCENE_UAVS, "protobuf", proto("foxglove.SceneUpdate")),
-            (rt.SCENE_LINKS, "protobuf", proto("foxglove.SceneUpdate")),
-            (rt.PD_POINTS, "protobuf", proto("foxglove.PointCloud")),
-            (rt.UAV_STATE, "json", js(js_schemas.UAV_STATE)),
-            (rt.RADIO_LINKS, "json", js(js_schemas.RADIO_LINKS)),
-            (rt.RL_STEP, "json", js(js_schemas.RL_STEP)),
-            (rt.LOG, "protobuf", proto("foxglove.Log")),
-            (rt.MAVLINK_TO_UAV, "json", mav),
-            (rt.MAVLINK_FROM_UAV, "json", mav),
-        ]
-        for topic, enc, sid in spec:
-            self._specs[topic] = (enc, *schemas[sid])
-        return {topic: w.register_channel(topic, enc, sid) for topic, enc, sid in spec}
-
     def channel_specs(self) -> dict[str, tuple[str, str, str, bytes]]:
         """topic -> (message encoding, schema name, schema encoding, schema data), as registered in the file."""
         return dict(self._specs)
 
-    # --- writing -------------------------------------------------------------------------------
-    def _add(self, topic: str, ns: int, data: bytes, sequence: int | None = None) -> None:
-        cid = self._channels[topic]
-        if sequence is None:
-            sequence = self._seq.get(cid, 0)
-            self._seq[cid] = sequence + 1
-        self._writer.add_message(cid, ns, data, ns, sequence)
-        if self.mirror is not None:
-            self.mirror(topic, ns, data)
+    @property
+    def mirror(self) -> Callable[[str, int, bytes], None] | None:
+        """Called with (topic, log time ns, payload) of every message written from now on (with the writer
+        process: from a thread of this process, after the writer has written it)."""
+        return self._mirror
 
+    @mirror.setter
+    def mirror(self, fn: Callable[[str, int, bytes], None] | None) -> None:
+        with self._lock:
+            self._mirror = fn
+            if self._sink is not None:
+                self._sink.mirror = fn
+            elif self._proc is not None and not self._closed:
+                self._proc.mirror = fn
+                self._pending.append(("mirror", fn is not None))
+                self._handoff()
+
+    # --- writing -------------------------------------------------------------------------------
     def _enter(self) -> bool:
         main = threading.get_ident() == self._main
         if main:
@@ -223,35 +244,53 @@ class Recorder:
                 signum, self._pending_signal = self._pending_signal, None
                 _finish_and_raise(self, signum)
 
+    def _check_open(self) -> None:
+        if self._closed:
+            raise RecorderClosedError(f"{self.path}: recorder is closed")
+        if self._proc is not None and self._proc.error is not None:
+            raise RecorderError(f"{self.path}: the MCAP writer failed:\n{self._proc.error}")
+
+    def _handoff(self) -> None:
+        """Send the pending operations to the writer process (lock held)."""
+        ops, self._pending = self._pending, []
+        self._proc.send(ops)  # type: ignore[union-attr]
+
     def write_tick(self, tick: TickRecord) -> None:
         """Record one tick (times must strictly increase). Raises ValueError on bad shapes."""
         tk = tick.normalized()
-        ns = _ns(tk.t_s)
+        ns = ns_of(tk.t_s)
         main = self._enter()
         try:
             with self._lock:
-                if self._closed:
-                    raise RecorderClosedError(f"{self.path}: recorder is closed")
+                self._check_open()
                 k = tk.serving_antenna
-                if k.size and (k.min() < -1 or k.max() >= len(self._encoder.antenna_xyz)):
+                if k.size and (k.min() < -1 or k.max() >= self._n_antennas):
                     raise ValueError(f"serving_antenna: expected -1 or an antenna index below "
-                                     f"{len(self._encoder.antenna_xyz)} (site-major), got {k.tolist()}")
+                                     f"{self._n_antennas} (site-major), got {k.tolist()}")
                 if ns <= self._last_ns:
                     raise ValueError(f"tick time {tk.t_s!r} s does not increase (last {self._last_ns / 1e9!r} s)")
-                payloads = self._encoder.encode(tk, ns)
-                due = ns >= self._next_static_ns
-                if due:
-                    if self._static_msg is None:
-                        self._static_msg = fx.Restamper(fx.static_scene_update(ns, self.static))
-                    self._add(rt.SCENE_STATIC, ns, self._static_msg.bytes(ns))
-                    self._next_static_ns = ns + _ns(self.static_period_s) if self.static_period_s > 0 else 2**63
-                if due or self._last_gd is None or not np.array_equal(self._last_gd, tk.gd_xyz):
-                    self._add(rt.GD_POINTS, ns, fx.point_cloud(ns, tk.gd_xyz, np.arange(len(tk.gd_xyz))))
-                    self._last_gd = tk.gd_xyz.copy()  # the caller may reuse its array
-                for topic, data in payloads:
-                    self._add(topic, ns, data, sequence=self._ticks)
+                if self._sink is not None:
+                    self._sink.tick(tk, ns)
+                else:
+                    self._pending.append(("tick", ns, pack_tick(tk)))
+                    self._handoff()
                 self._ticks += 1
                 self._last_ns = ns
+                self._dirty = True
+        finally:
+            self._leave(main)
+
+    def _write_event(self, op: tuple) -> None:
+        main = self._enter()
+        try:
+            with self._lock:
+                self._check_open()
+                if self._sink is not None:
+                    getattr(self._sink, "mavlink" if op[0] == "mav" else "log")(*op[1:])
+                else:
+                    self._pending.append(op)  # goes with the next tick (or flush)
+                    if len(self._pending) >= _MAX_PENDING:
+                        self._handoff()
                 self._dirty = True
         finally:
             self._leave(main)
@@ -261,33 +300,13 @@ class Recorder:
         topic = rt.MAVLINK_TOPICS.get(direction)
         if topic is None:
             raise ValueError(f"direction: expected one of {sorted(rt.MAVLINK_TOPICS)}, got {direction!r}")
-        ns = _ns(t_s)
-        data = fx.mavlink_json(ns, float(t_s), int(sysid), bytes(raw))
-        main = self._enter()
-        try:
-            with self._lock:
-                if self._closed:
-                    raise RecorderClosedError(f"{self.path}: recorder is closed")
-                self._add(topic, ns, data)
-                self._dirty = True
-        finally:
-            self._leave(main)
+        self._write_event(("mav", ns_of(t_s), float(t_s), topic, int(sysid), bytes(raw)))
 
     def write_log(self, t_s: float, text: str, level: str = "info", name: str = "cosim") -> None:
         """Record a line on ``/log`` (foxglove.Log); ``level`` is debug/info/warning/error/fatal."""
-        if level not in _LOG_LEVELS:
-            raise ValueError(f"level: expected one of {sorted(_LOG_LEVELS)}, got {level!r}")
-        ns = _ns(t_s)
-        data = fx.log_message(ns, str(text), _LOG_LEVELS[level], str(name))
-        main = self._enter()
-        try:
-            with self._lock:
-                if self._closed:
-                    raise RecorderClosedError(f"{self.path}: recorder is closed")
-                self._add(rt.LOG, ns, data)
-                self._dirty = True
-        finally:
-            self._leave(main)
+        if level not in LOG_LEVELS:
+            raise ValueError(f"level: expected one of {sorted(LOG_LEVELS)}, got {level!r}")
+        self._write_event(("log", ns_of(t_s), str(text), LOG_LEVELS[level], str(name)))
 
     @property
     def ticks(self) -> int:
@@ -299,27 +318,45 @@ class Recorder:
         return self._closed
 
     def flush(self) -> None:
-        """Close the current chunk and flush the file to the OS now (fsync too if asked)."""
-        with self._lock:
-            self._flush_locked()
-
-    def _flush_locked(self) -> None:
-        if self._closed:
-            return
-        self._writer.flush()
-        if self._fsync:
-            os.fsync(self._file.fileno())
-        self._dirty = False
+        """Close the current chunk and flush the file to the OS now (fsync too if asked); with the writer
+        process, wait until it has written everything handed to it."""
+        main = self._enter()
+        try:
+            with self._lock:
+                if self._closed:
+                    return
+                self._check_open()
+                if self._sink is not None:
+                    self._sink.flush()
+                else:
+                    ops, self._pending = self._pending, []
+                    self._proc.sync(ops)  # type: ignore[union-attr]
+                self._dirty = False
+            self._check_open()
+        finally:
+            self._leave(main)
 
     def _flush_loop(self) -> None:
         interval = float(self.flush_interval_s or 1.0)
         while not self._stop.wait(interval):
             with self._lock:
-                if self._dirty:
-                    self._flush_locked()
+                if not self._dirty or self._closed:
+                    continue
+                self._dirty = False
+                try:
+                    if self._sink is not None:
+                        self._sink.flush()
+                    else:
+                        self._pending.append(("flush", None))
+                        self._handoff()
+                except Exception:  # noqa: BLE001 - the next write reports it (the writer's error, or the sink's)
+                    if self._sink is not None:
+                        raise
+                    return
 
     def close(self) -> None:
-        """Finish the file (summary, indexes, footer) and close it; safe to call twice."""
+        """Finish the file (summary, indexes, footer) and close it, waiting for the writer process; safe to
+        call twice. Raises :class:`RecorderError` if the writer process failed."""
         main = self._enter()
         try:
             self._stop.set()
@@ -330,13 +367,15 @@ class Recorder:
                     return
                 self._closed = True
                 try:
-                    self._writer.finish()
-                    self._file.flush()
-                    if self._fsync:
-                        os.fsync(self._file.fileno())
+                    if self._sink is not None:
+                        self._sink.finish()
+                    else:
+                        ops, self._pending = self._pending, []
+                        self._proc.close(ops)  # type: ignore[union-attr]
                 finally:
-                    self._file.close()
                     atexit.unregister(self._atexit)
+                if self._proc is not None and self._proc.error is not None:
+                    raise RecorderError(f"{self.path}: the MCAP writer failed:\n{self._proc.error}")
         finally:
             self._leave(main)
 
@@ -347,7 +386,7 @@ class Recorder:
         self.close()
 
     def __repr__(self) -> str:
-        return f"Recorder({str(self.path)!r}, ticks={self._ticks}, closed={self._closed})"
+        return f"Recorder({str(self.path)!r}, ticks={self._ticks}, closed={self._closed}, writer={self.writer!r})"
 
 
 def _close_at_exit(rec: Recorder) -> Callable[[], None]:

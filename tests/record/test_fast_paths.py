@@ -12,8 +12,8 @@ from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from mcap.writer import CompressionType, Writer
 
 from cosim.record import encode as fx
+from cosim.record.sink import _Writer
 from cosim.record.synthetic import synthetic_scene, synthetic_ticks
-from cosim.record.writer import _Writer
 from cosim.world.geo import GeoFrame
 
 

@@ -1,0 +1,204 @@
+"""The recorder's writer process: encodes, compresses and writes an MCAP file off the co-simulation's tick.
+
+The :class:`~cosim.record.writer.Recorder` (``writer="process"``) starts a Python running :func:`main` with
+three inherited file descriptors: a pipe it reads operations from, a pipe it answers on, and the log file
+(opened by the recorder, so that a bad path fails in the caller). Messages on both pipes are a 4-byte
+little-endian length and a pickle. The recorder sends lists of operations, applied in order to one
+:class:`~cosim.record.sink.FileSink`, so the file holds exactly what the recorder would have written itself:
+
+- ``("init", kwargs)`` first (followed by a flush the recorder waits for): frame origin, static scene,
+  metadata, attachments, compression, chunk size, ...
+- ``("tick", ns, packed)`` (``sink.pack_tick``), ``("mav", ns, t_s, topic, sysid, raw)``,
+  ``("log", ns, text, level, name)``
+- ``("flush", token)``: close the chunk and flush the file; answered ``("ack", token)`` unless token is None
+- ``("mirror", on)``: from now on also send every message back, ``("mirror", [(topic, ns, payload), ...])``
+  after each batch (the live Foxglove server runs in the recorder's process)
+- ``("close",)``: finish the file (summary, indexes, footer), answer ``("closed",)`` and exit.
+
+An exception while writing is answered ``("error", traceback)``; the process then stops writing (and
+still answers flushes), and at ``close`` finishes what it has if it can. End of input without ``close``
+(the recorder's process died, even by SIGKILL) makes it write out everything it received, close the
+chunk and exit, leaving the file unfinished for ``cosim record recover``. It ignores SIGINT and SIGTERM
+and runs in its own session, so a Ctrl-C or a signal to the run's process group reaches only the run,
+whose handlers finish the file through ``close``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import pickle
+import signal
+import struct
+import sys
+import time
+import traceback
+from typing import Any, BinaryIO
+
+from cosim.record.sink import FileSink, unpack_tick
+from cosim.world.geo import GeoFrame
+
+_LEN = struct.Struct("<I")
+#: seconds between looks at the input
+POLL_S = 0.01
+#: niceness added to the writer process's
+NICE = int(os.environ.get("COSIM_RECORD_NICE", "10"))
+
+
+def send(out: BinaryIO, obj: Any) -> None:
+    """One length-prefixed pickle, written out fully."""
+    data = pickle.dumps(obj, protocol=5)
+    out.write(_LEN.pack(len(data)))
+    out.write(data)
+    out.flush()
+
+
+def receive(inp: BinaryIO) -> Any | None:
+    """The next message, or None at end of input (a partial message counts as the end)."""
+    head = inp.read(_LEN.size)
+    if len(head) < _LEN.size:
+        return None
+    (n,) = _LEN.unpack(head)
+    data = inp.read(n)
+    if len(data) < n:
+        return None
+    return pickle.loads(data)
+
+
+class _Server:
+    def __init__(self, out: BinaryIO, file: BinaryIO):
+        self.out: BinaryIO | None = out
+        self.file: BinaryIO | None = file
+        self.sink: FileSink | None = None
+        self.failed = False
+        self.mirrored: list[tuple[str, int, bytes]] | None = None
+
+    def reply(self, msg: tuple) -> None:
+        if self.out is None:
+            return
+        try:
+            send(self.out, msg)
+        except OSError:  # the recorder's process is gone (broken pipe): keep writing what it sent
+            self.out = None
+
+    def fail(self) -> None:
+        self.failed = True
+        self.reply(("error", traceback.format_exc()))
+
+    def apply(self, op: tuple) -> bool:
+        """Apply one operation; False once the file is closed."""
+        kind = op[0]
+        if kind == "close":
+            self.close()
+            return False
+        if kind == "flush":
+            if not self.failed and self.sink is not None:
+                try:
+                    self.sink.flush()
+                except Exception:  # noqa: BLE001 - reported to the recorder
+                    self.fail()
+            if op[1] is not None:
+                self.reply(("ack", op[1]))
+            return True
+        if self.failed:
+            return True
+        try:
+            if kind == "tick":
+                self.sink.tick(unpack_tick(op[2]), op[1])  # type: ignore[union-attr]
+            elif kind == "mav":
+                self.sink.mavlink(*op[1:])  # type: ignore[union-attr]
+            elif kind == "log":
+                self.sink.log(*op[1:])  # type: ignore[union-attr]
+            elif kind == "init":
+                kw = dict(op[1])
+                kw["frame"] = GeoFrame(*kw["frame"])
+                file, self.file = self.file, None
+                self.sink = FileSink(file, **kw)  # type: ignore[arg-type]
+            elif kind == "mirror":
+                self.mirrored = mirrored = [] if op[1] else None
+                self.sink.mirror = (  # type: ignore[union-attr]
+                    None if mirrored is None else lambda topic, ns, data: mirrored.append((topic, ns, data)))
+            else:
+                raise ValueError(f"unknown recorder operation {kind!r}")
+        except Exception:  # noqa: BLE001 - reported to the recorder
+            self.fail()
+        return True
+
+    def close(self) -> None:
+        try:
+            if self.sink is not None:
+                if self.failed:  # best effort: a readable file up to the failure
+                    try:
+                        self.sink.finish()
+                    except Exception:  # noqa: BLE001
+                        self.sink.file.close()
+                else:
+                    try:
+                        self.sink.finish()
+                    except Exception:  # noqa: BLE001 - reported to the recorder
+                        self.fail()
+            elif self.file is not None:
+                self.file.close()
+        finally:
+            self.sink = None
+            self.reply(("closed",))
+
+    def run(self, fd_in: int) -> None:
+        """Apply batches as they come; at end of input, keep what was received. The input is polled every
+        ``POLL_S`` rather than waited on, so a hand-off never has to wake this process (on a VM, waking an
+        idle CPU costs the sender more than the write itself)."""
+        os.set_blocking(fd_in, False)
+        buf = bytearray()
+        eof = False
+        while not eof:
+            got = False
+            while True:
+                try:
+                    chunk = os.read(fd_in, 1 << 20)
+                except BlockingIOError:
+                    break
+                if not chunk:
+                    eof = True
+                    break
+                buf += chunk
+                got = True
+            at = 0
+            while len(buf) - at >= _LEN.size:
+                (n,) = _LEN.unpack_from(buf, at)
+                if len(buf) - at - _LEN.size < n:
+                    break
+                batch = pickle.loads(memoryview(buf)[at + _LEN.size:at + _LEN.size + n])
+                at += _LEN.size + n
+                for op in batch:
+                    if not self.apply(op):
+                        return
+                if self.mirrored:
+                    self.reply(("mirror", self.mirrored))
+                    self.mirrored.clear()
+            del buf[:at]
+            if not got and not eof:
+                time.sleep(POLL_S)
+        if self.sink is not None:  # the recorder's process is gone: keep what it sent
+            self.sink.abandon()
+
+
+def _yield_to_the_simulation() -> None:
+    """Run below the simulation: a lower priority, and (Linux) SCHED_BATCH, so that waking up on new data does
+    not preempt the tick on a busy machine. The pipe holds what the writer has not caught up with."""
+    with contextlib.suppress(AttributeError, OSError):
+        os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
+    with contextlib.suppress(OSError):
+        os.nice(NICE)
+
+
+def main(argv: list[str]) -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    _yield_to_the_simulation()
+    fd_in, fd_out, fd_file = (int(a) for a in argv[:3])
+    with open(fd_out, "wb") as out:
+        _Server(out, open(fd_file, "wb")).run(fd_in)  # noqa: SIM115 - the sink closes the file
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

@@ -1,0 +1,259 @@
+"""The part of the recorder that writes the file: MCAP records, channels, per-tick encoding.
+
+A :class:`FileSink` owns the open file and mcap's writer. The :class:`~cosim.record.writer.Recorder` drives one
+either in its own process (``writer="inline"``) or through the writer process (``cosim.record.proc``, the
+default), which feeds it the same calls in the same order, so both give the same bytes. The sink checks
+nothing the recorder has checked already (shapes, time order, antenna indices).
+
+``pack_tick`` / ``unpack_tick`` carry a normalized :class:`TickRecord` to the writer process as one small
+pickle: the arrays as raw bytes, their dtypes and shapes.
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+import struct
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import fields
+from typing import BinaryIO
+
+import numpy as np
+from mcap.opcode import Opcode
+from mcap.records import MessageIndex
+from mcap.writer import CompressionType, Writer
+
+from cosim import __version__
+from cosim.record import encode as fx
+from cosim.record import schemas as js_schemas
+from cosim.record import types as rt
+from cosim.record.types import StaticScene, TickRecord
+from cosim.world.geo import GeoFrame
+
+COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
+LOG_LEVELS = {"debug": 1, "info": 2, "warning": 3, "error": 4, "fatal": 5}
+
+#: the MCAP Header's library string (no timestamps, so files of equal input are comparable)
+LIBRARY = f"cosim {__version__}"
+
+#: (topic, message encoding, schema key), in the order the channels are registered; a schema key is a protobuf
+#: type name or the title of one of cosim's JSON Schemas
+_CHANNELS = (
+    (rt.SCENE_STATIC, "protobuf", "foxglove.SceneUpdate"),
+    (rt.GD_POINTS, "protobuf", "foxglove.PointCloud"),
+    (rt.TF, "protobuf", "foxglove.FrameTransforms"),
+    (rt.UAV_GPS, "protobuf", "foxglove.LocationFixes"),
+    (rt.SCENE_UAVS, "protobuf", "foxglove.SceneUpdate"),
+    (rt.SCENE_LINKS, "protobuf", "foxglove.SceneUpdate"),
+    (rt.PD_POINTS, "protobuf", "foxglove.PointCloud"),
+    (rt.UAV_STATE, "json", js_schemas.UAV_STATE["title"]),
+    (rt.RADIO_LINKS, "json", js_schemas.RADIO_LINKS["title"]),
+    (rt.RL_STEP, "json", js_schemas.RL_STEP["title"]),
+    (rt.LOG, "protobuf", "foxglove.Log"),
+    (rt.MAVLINK_TO_UAV, "json", js_schemas.MAVLINK_FRAME["title"]),
+    (rt.MAVLINK_FROM_UAV, "json", js_schemas.MAVLINK_FRAME["title"]),
+)
+_JSON_SCHEMAS = {s["title"]: s for s in (js_schemas.MAVLINK_FRAME, js_schemas.UAV_STATE, js_schemas.RADIO_LINKS,
+                                         js_schemas.RL_STEP)}
+
+
+def schema_plan() -> list[tuple[str, str, bytes]]:
+    """The schemas as (name, encoding, data), in registration order (ids 1, 2, ...): the MAVLink frame's first,
+    then the others in the order their channels first use them."""
+    order = [js_schemas.MAVLINK_FRAME["title"]]
+    for _topic, _enc, key in _CHANNELS:
+        if key not in order:
+            order.append(key)
+    out = []
+    for key in order:
+        if key in _JSON_SCHEMAS:
+            out.append((key, "jsonschema", js_schemas.schema_bytes(_JSON_SCHEMAS[key])))
+        else:
+            out.append((key, "protobuf", fx.file_descriptor_set(fx.PROTOBUF_TYPES[key])))
+    return out
+
+
+def channel_specs() -> dict[str, tuple[str, str, str, bytes]]:
+    """topic -> (message encoding, schema name, schema encoding, schema data), as registered in every file."""
+    schemas = {name: (name, enc, data) for name, enc, data in schema_plan()}
+    return {topic: (enc, *schemas[key]) for topic, enc, key in _CHANNELS}
+
+
+def ns_of(t_s: float) -> int:
+    """Simulated seconds -> MCAP log time (ns); raises ValueError outside 0..2**63 ns."""
+    ns = round(float(t_s) * 1e9)
+    if not 0 <= ns < 2**63:
+        raise ValueError(f"time {t_s!r} s is outside 0..2**63 ns")
+    return ns
+
+
+class _Writer(Writer):
+    """mcap's ``Writer`` with a leaner ``add_message``: the same Message record, chunk index and statistics, byte
+    for byte, in one ``struct.pack`` instead of a record object and five writes. It reaches into the Writer's
+    private state; where that is not as expected (another mcap version), it falls back to the stock method."""
+
+    _MESSAGE = struct.Struct("<BQHIQQ")  # opcode, record length, channel id, sequence, log time, publish time
+
+    def __init__(self, *args: object, **kwargs: object):
+        super().__init__(*args, **kwargs)  # type: ignore[arg-type]
+        self._stats = getattr(self, "_Writer__statistics", None)
+        self._chunk = getattr(self, "_Writer__chunk_builder", None)
+        self._limit = getattr(self, "_Writer__chunk_size", None)
+        rw = getattr(self._chunk, "record_writer", None)
+        self._fast = (self._stats is not None and self._limit is not None
+                      and hasattr(self, "_Writer__maybe_finalize_chunk")
+                      and all(hasattr(self._chunk, a) for a in ("message_indices", "num_messages",
+                                                                 "message_start_time", "message_end_time"))
+                      and hasattr(rw, "_buffer")
+                      and all(hasattr(self._stats, a) for a in ("channel_message_counts", "message_count",
+                                                                 "message_start_time", "message_end_time")))
+
+    def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0) -> None:
+        if not self._fast:
+            super().add_message(channel_id, log_time, data, publish_time, sequence)
+            return
+        st, cb = self._stats, self._chunk
+        st.message_start_time = log_time if st.message_count == 0 else min(log_time, st.message_start_time)
+        st.message_end_time = max(log_time, st.message_end_time)
+        st.channel_message_counts[channel_id] += 1
+        st.message_count += 1
+        cb.message_start_time = log_time if cb.num_messages == 0 else min(cb.message_start_time, log_time)
+        cb.message_end_time = max(cb.message_end_time, log_time)
+        index = cb.message_indices.get(channel_id)
+        if index is None:
+            index = cb.message_indices[channel_id] = MessageIndex(channel_id=channel_id, records=[])
+        buf = cb.record_writer._buffer  # replaced whenever a chunk closes
+        index.records.append((log_time, buf.tell()))
+        cb.num_messages += 1
+        buf.write(self._MESSAGE.pack(Opcode.MESSAGE, 22 + len(data), channel_id, sequence, log_time, publish_time))
+        buf.write(data)
+        if buf.tell() > self._limit:
+            self._Writer__maybe_finalize_chunk()
+
+
+class FileSink:
+    """Writes the records of one cosim MCAP file into ``file`` (opened for binary writing; closed by
+    :meth:`finish` or :meth:`abandon`): header, metadata and attachments at once (then flushed), then
+    per-tick messages, MAVLink frames and log lines as they come."""
+
+    def __init__(self, file: BinaryIO, *, frame: GeoFrame, static: StaticScene,
+                 metadata: Mapping[str, Mapping[str, str]] | None = None,
+                 attachments: Iterable[tuple[str, str, bytes]] = (), compression: str = "zstd",
+                 chunk_size: int = 1 << 20, static_period_s: float = 10.0, fsync: bool = False):
+        self.file = file
+        self.static = static
+        self.static_period_s = float(static_period_s)
+        self._fsync = fsync
+        self.mirror: Callable[[str, int, bytes], None] | None = None
+        self._next_static_ns = -1
+        self._last_gd: np.ndarray | None = None
+        self._seq: dict[int, int] = {}
+        self._ticks = 0
+        self._encoder = fx.TickEncoder(frame, static)
+        self._static_msg: fx.Restamper | None = None  # /scene/static, serialized once, restamped per republish
+        w = self._writer = _Writer(file, chunk_size=chunk_size, compression=COMPRESSION[compression])
+        w.start(profile="", library=LIBRARY)
+        schema_ids = {name: w.register_schema(name, enc, data) for name, enc, data in schema_plan()}
+        self._channels = {topic: w.register_channel(topic, enc, schema_ids[key]) for topic, enc, key in _CHANNELS}
+        rec_meta = {"format": rt.FORMAT, "frame_lat0": repr(frame.lat0), "frame_lon0": repr(frame.lon0),
+                    "frame_alt0_m": repr(frame.alt0_m), "world_frame": fx.WORLD,
+                    "static_period_s": repr(self.static_period_s)}
+        w.add_metadata(rt.RECORDING_METADATA, rec_meta)
+        for name, rec in (metadata or {}).items():
+            w.add_metadata(str(name), {str(k): str(v) for k, v in rec.items()})
+        w.add_attachment(create_time=0, log_time=0, name=rt.STATIC_ATTACHMENT, media_type="application/json",
+                         data=fx.json_bytes(static.to_json()))
+        for name, media_type, data in attachments:
+            w.add_attachment(create_time=0, log_time=0, name=str(name), media_type=str(media_type), data=bytes(data))
+        file.flush()
+
+    def _add(self, topic: str, ns: int, data: bytes, sequence: int | None = None) -> None:
+        cid = self._channels[topic]
+        if sequence is None:
+            sequence = self._seq.get(cid, 0)
+            self._seq[cid] = sequence + 1
+        self._writer.add_message(cid, ns, data, ns, sequence)
+        if self.mirror is not None:
+            self.mirror(topic, ns, data)
+
+    def tick(self, tk: TickRecord, ns: int) -> None:
+        """One normalized, checked tick at log time ``ns``: /scene/static and the GDs when due, then the tick
+        topics (sequence = ticks written before)."""
+        payloads = self._encoder.encode(tk, ns)
+        due = ns >= self._next_static_ns
+        if due:
+            if self._static_msg is None:
+                self._static_msg = fx.Restamper(fx.static_scene_update(ns, self.static))
+            self._add(rt.SCENE_STATIC, ns, self._static_msg.bytes(ns))
+            self._next_static_ns = ns + ns_of(self.static_period_s) if self.static_period_s > 0 else 2**63
+        if due or self._last_gd is None or not np.array_equal(self._last_gd, tk.gd_xyz):
+            self._add(rt.GD_POINTS, ns, fx.point_cloud(ns, tk.gd_xyz, np.arange(len(tk.gd_xyz))))
+            self._last_gd = tk.gd_xyz.copy()  # the caller may reuse its array
+        for topic, data in payloads:
+            self._add(topic, ns, data, sequence=self._ticks)
+        self._ticks += 1
+
+    def mavlink(self, ns: int, t_s: float, topic: str, sysid: int, raw: bytes) -> None:
+        self._add(topic, ns, fx.mavlink_json(ns, t_s, sysid, raw))
+
+    def log(self, ns: int, text: str, level: int, name: str) -> None:
+        self._add(rt.LOG, ns, fx.log_message(ns, text, level, name))
+
+    def flush(self) -> None:
+        """Close the current chunk and hand the file to the OS (fsync too if asked)."""
+        self._writer.flush()
+        if self._fsync:
+            os.fsync(self.file.fileno())
+
+    def finish(self) -> None:
+        """Summary, indexes, footer; then close the file."""
+        try:
+            self._writer.finish()
+            self.file.flush()
+            if self._fsync:
+                os.fsync(self.file.fileno())
+        finally:
+            self.file.close()
+
+    def abandon(self) -> None:
+        """Write out what was received (the current chunk closed) and close the file unfinished, as a crash
+        leaves it: ``cosim record recover`` makes a finished copy."""
+        try:
+            self.flush()
+        finally:
+            self.file.close()
+
+
+# --- carrying ticks to the writer process -------------------------------------------------------------
+_ARRAY_FIELDS = tuple(f.name for f in fields(TickRecord) if f.name not in ("t_s", "step", "uav_mode"))
+
+
+def pack_tick(tk: TickRecord) -> bytes:
+    """A normalized tick as one pickle: (t_s, step, modes, [(dtype, shape)], array bytes), 8-byte aligned."""
+    layout = []
+    parts = []
+    for name in _ARRAY_FIELDS:
+        a = getattr(tk, name)
+        layout.append((a.dtype.str, a.shape))
+        b = a.tobytes()
+        parts.append(b)
+        if len(b) % 8:
+            parts.append(bytes(8 - len(b) % 8))
+    return pickle.dumps((tk.t_s, tk.step, tk.uav_mode.tolist(), layout, b"".join(parts)), protocol=5)
+
+
+def unpack_tick(data: bytes) -> TickRecord:
+    """The tick :func:`pack_tick` packed (its arrays read-only views of one buffer)."""
+    t_s, step, modes, layout, blob = pickle.loads(data)
+    arrays = {}
+    at = 0
+    for name, (dtype, shape) in zip(_ARRAY_FIELDS, layout, strict=True):
+        dt = np.dtype(dtype)
+        count = int(np.prod(shape, dtype=np.int64))
+        arrays[name] = np.frombuffer(blob, dt, count, at).reshape(shape)
+        at += -(-count * dt.itemsize // 8) * 8
+    return TickRecord(t_s=t_s, step=step, uav_mode=np.array(modes, dtype=object).reshape(-1), **arrays)
+
+
+__all__ = ["COMPRESSION", "FileSink", "LIBRARY", "LOG_LEVELS", "channel_specs", "ns_of", "pack_tick",
+           "schema_plan", "unpack_tick"]

@@ -1,0 +1,109 @@
+"""The writer process: same bytes as writing inline, errors reported, a killed run's data kept, close waits."""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+
+import pytest
+
+from cosim.record import Recorder, RecorderClosedError
+from cosim.record.reader import LogReader, iter_ticks, open_log, recover
+from cosim.record.sink import pack_tick, unpack_tick
+from cosim.record.synthetic import synthetic_scene, synthetic_ticks
+from cosim.record.writer import RecorderError
+
+from .helpers import FRAME, record_run
+from .test_crash import _spawn, _stop
+
+
+def test_process_and_inline_writers_give_the_same_bytes(tmp_path):
+    a, b = tmp_path / "process.mcap", tmp_path / "inline.mcap"
+    record_run(a, 30, chunk_size=32 * 1024, writer="process")
+    record_run(b, 30, chunk_size=32 * 1024, writer="inline")
+    assert a.read_bytes() == b.read_bytes()
+
+
+def test_pack_tick_round_trips_exactly():
+    scene = synthetic_scene()
+    for tk in synthetic_ticks(5, scene, n_pd=0):  # no pedestrians: empty arrays
+        n = tk.normalized()
+        assert unpack_tick(pack_tick(n)).equals(n)
+    n = next(iter(synthetic_ticks(1, scene))).normalized()
+    n.sinr_ub_db[0], n.r[1] = float("nan"), float("-inf")
+    back = unpack_tick(pack_tick(n))
+    assert back.equals(n) and back.link_mask.dtype == bool and back.uav_mode.tolist() == n.uav_mode.tolist()
+
+
+def test_a_failure_in_the_writer_is_reported(tmp_path):
+    scene = synthetic_scene()
+    ticks = list(synthetic_ticks(3, scene))
+    rec = Recorder(tmp_path / "e.mcap", frame=FRAME, static=scene, flush_interval_s=None)
+    rec.write_tick(ticks[0])
+    with rec._lock:
+        rec._proc.send([("no-such-operation",)])  # the writer raises on it
+    with pytest.raises(RecorderError, match="no-such-operation"):
+        rec.flush()  # waits for the writer, then reports
+    with pytest.raises(RecorderError, match="no-such-operation"):
+        rec.write_tick(ticks[1])
+    with pytest.raises(RecorderError, match="no-such-operation"):
+        rec.close()
+    assert rec.closed
+    assert open_log(tmp_path / "e.mcap").ticks == 1  # finished as far as it got
+    with pytest.raises(RecorderClosedError):
+        rec.write_tick(ticks[2])
+
+
+def test_a_dead_writer_is_reported(tmp_path):
+    scene = synthetic_scene()
+    ticks = list(synthetic_ticks(2, scene))
+    rec = Recorder(tmp_path / "d.mcap", frame=FRAME, static=scene, flush_interval_s=None)
+    rec.write_tick(ticks[0])
+    os.kill(rec._proc.proc.pid, signal.SIGKILL)
+    rec._proc.proc.wait(timeout=10)
+    rec._proc._reader.join(timeout=10)
+    with pytest.raises(RecorderError, match="ended unexpectedly"):
+        rec.write_tick(ticks[1])
+    with pytest.raises(RecorderError):
+        rec.close()
+
+
+def test_a_killed_run_keeps_everything_it_handed_over(tmp_path):
+    """No flush interval and SIGKILL: the writer sees its input end and writes out all 40 ticks."""
+    out = tmp_path / "handed.mcap"
+    proc = _spawn(out, "handed", 0.0)
+    try:
+        line = proc.stdout.readline().split()
+        assert line[0] == "handed", line
+        writer = int(line[1])
+    finally:
+        _stop(proc)
+    deadline = time.monotonic() + 20
+    while time.monotonic() < deadline:  # the writer is not our child: wait for it to go
+        try:
+            os.kill(writer, 0)
+        except ProcessLookupError:
+            break
+        time.sleep(0.05)
+    else:
+        pytest.fail("the writer process did not end after its run was killed")
+    rep = recover(out, tmp_path / "handed.rec.mcap")
+    assert rep.exit_code == 3 and rep.ticks == 40
+    ticks = list(iter_ticks(tmp_path / "handed.rec.mcap"))
+    want = [t.normalized() for t in synthetic_ticks(40, synthetic_scene(), tick_s=0.1)]
+    assert len(ticks) == 40 and all(a.equals(b) for a, b in zip(want, ticks, strict=True))
+    with LogReader(tmp_path / "handed.rec.mcap") as r:
+        frames = list(r.mavlink())
+    assert len(frames) == 39  # the frame after the last tick was still held back when the run died
+
+
+def test_inline_writer_and_bad_writer_name(tmp_path):
+    scene = synthetic_scene()
+    with Recorder(tmp_path / "i.mcap", frame=FRAME, static=scene, writer="inline", flush_interval_s=None) as rec:
+        assert rec.writer == "inline" and rec._proc is None
+        for tk in synthetic_ticks(3, scene):
+            rec.write_tick(tk)
+    assert open_log(tmp_path / "i.mcap").ticks == 3
+    with pytest.raises(ValueError, match="writer"):
+        Recorder(tmp_path / "x.mcap", frame=FRAME, static=scene, writer="thread")
