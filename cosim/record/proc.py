@@ -2,13 +2,15 @@
 
 The :class:`~cosim.record.writer.Recorder` (``writer="process"``) starts a Python running :func:`main` with
 three inherited file descriptors: a pipe it reads operations from, a pipe it answers on, and the log file
-(opened by the recorder, so that a bad path fails in the caller). Messages on both pipes are a 4-byte
-little-endian length and a pickle. The recorder sends lists of operations, applied in order to one
+(opened by the recorder, so that a bad path fails in the caller). A message on either pipe is two
+little-endian uint32 lengths, a pickle and raw bytes (a tick's arrays). The recorder sends lists of
+operations, applied in order to one
 :class:`~cosim.record.sink.FileSink`, so the file holds exactly what the recorder would have written itself:
 
 - ``("init", kwargs)`` first (followed by a flush the recorder waits for): frame origin, static scene,
   metadata, attachments, compression, chunk size, ...
-- ``("tick", ns, packed)`` (``sink.pack_tick``), ``("mav", ns, t_s, topic, sysid, raw)``,
+- ``("tick", ns, meta)`` (at most one per message; ``sink.pack_tick``: its arrays are the raw bytes),
+  ``("mav", ns, t_s, topic, sysid, raw)``,
   ``("log", ns, text, level, name)``
 - ``("flush", token)``: close the chunk and flush the file; answered ``("ack", token)`` unless token is None
 - ``("mirror", on)``: from now on also send every message back, ``("mirror", [(topic, ns, payload), ...])``
@@ -33,41 +35,61 @@ import struct
 import sys
 import time
 import traceback
+from collections.abc import Sequence
 from typing import Any, BinaryIO
 
 from cosim.record.sink import FileSink, unpack_tick
 from cosim.world.geo import GeoFrame
 
-_LEN = struct.Struct("<I")
+_HEAD = struct.Struct("<II")  # pickle length, raw length
 #: seconds between looks at the input
 POLL_S = 0.01
 #: niceness added to the writer process's
 NICE = int(os.environ.get("COSIM_RECORD_NICE", "10"))
 
 
-def send(out: BinaryIO, obj: Any) -> None:
-    """One length-prefixed pickle, written out fully."""
+def send(fd: int, obj: Any, buffers: Sequence[Any] = ()) -> None:
+    """One message: the lengths, ``obj`` pickled, then ``buffers`` (bytes-like, C-contiguous) as they are, in one
+    ``writev`` when the pipe takes it all (blocking until it does)."""
     data = pickle.dumps(obj, protocol=5)
-    out.write(_LEN.pack(len(data)))
-    out.write(data)
-    out.flush()
+    views = [memoryview(b).cast("B") for b in buffers]
+    raw = sum(v.nbytes for v in views)
+    parts = [_HEAD.pack(len(data), raw), data, *views]
+    done = os.writev(fd, parts)
+    total = _HEAD.size + len(data) + raw
+    if done < total:  # a partial write (full pipe, signal): write the rest
+        rest = memoryview(b"".join(parts))[done:]
+        while rest:
+            rest = rest[os.write(fd, rest):]
 
 
-def receive(inp: BinaryIO) -> Any | None:
-    """The next message, or None at end of input (a partial message counts as the end)."""
-    head = inp.read(_LEN.size)
-    if len(head) < _LEN.size:
+def _read_exact(fd: int, n: int) -> bytes | None:
+    parts = []
+    while n > 0:
+        chunk = os.read(fd, n)
+        if not chunk:
+            return None
+        parts.append(chunk)
+        n -= len(chunk)
+    return b"".join(parts)
+
+
+def receive(fd: int) -> tuple[Any, bytes] | None:
+    """The next message from a blocking ``fd`` as (object, raw bytes), or None at end of input (a partial message
+    counts as the end)."""
+    head = _read_exact(fd, _HEAD.size)
+    if head is None:
         return None
-    (n,) = _LEN.unpack(head)
-    data = inp.read(n)
-    if len(data) < n:
+    n, raw = _HEAD.unpack(head)
+    data = _read_exact(fd, n + raw)
+    if data is None:
         return None
-    return pickle.loads(data)
+    return pickle.loads(data[:n]), data[n:]
 
 
 class _Server:
-    def __init__(self, out: BinaryIO, file: BinaryIO):
-        self.out: BinaryIO | None = out
+    def __init__(self, out: int, file: BinaryIO):
+        self.out: int | None = out
         self.file: BinaryIO | None = file
         self.sink: FileSink | None = None
         self.failed = False
@@ -85,8 +107,8 @@ class _Server:
         self.failed = True
         self.reply(("error", traceback.format_exc()))
 
-    def apply(self, op: tuple) -> bool:
-        """Apply one operation; False once the file is closed."""
+    def apply(self, op: tuple, raw: bytes) -> bool:
+        """Apply one operation (``raw``: its message's raw bytes); False once the file is closed."""
         kind = op[0]
         if kind == "close":
             self.close()
@@ -104,7 +126,7 @@ class _Server:
             return True
         try:
             if kind == "tick":
-                self.sink.tick(unpack_tick(op[2]), op[1])  # type: ignore[union-attr]
+                self.sink.tick(unpack_tick(op[2], raw), op[1])  # type: ignore[union-attr]
             elif kind == "mav":
                 self.sink.mavlink(*op[1:])  # type: ignore[union-attr]
             elif kind == "log":
@@ -163,14 +185,16 @@ class _Server:
                 buf += chunk
                 got = True
             at = 0
-            while len(buf) - at >= _LEN.size:
-                (n,) = _LEN.unpack_from(buf, at)
-                if len(buf) - at - _LEN.size < n:
+            while len(buf) - at >= _HEAD.size:
+                n, n_raw = _HEAD.unpack_from(buf, at)
+                first = at + _HEAD.size
+                if len(buf) - first < n + n_raw:
                     break
-                batch = pickle.loads(memoryview(buf)[at + _LEN.size:at + _LEN.size + n])
-                at += _LEN.size + n
+                batch = pickle.loads(bytes(buf[first:first + n]))
+                raw = bytes(buf[first + n:first + n + n_raw])
+                at = first + n + n_raw
                 for op in batch:
-                    if not self.apply(op):
+                    if not self.apply(op, raw):
                         return
                 if self.mirrored:
                     self.reply(("mirror", self.mirrored))
@@ -196,8 +220,10 @@ def main(argv: list[str]) -> None:
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     _yield_to_the_simulation()
     fd_in, fd_out, fd_file = (int(a) for a in argv[:3])
-    with open(fd_out, "wb") as out:
-        _Server(out, open(fd_file, "wb")).run(fd_in)  # noqa: SIM115 - the sink closes the file
+    try:
+        _Server(fd_out, open(fd_file, "wb")).run(fd_in)  # noqa: SIM115 - the sink closes the file
+    finally:
+        os.close(fd_out)
 
 
 if __name__ == "__main__":

@@ -5,18 +5,17 @@ either in its own process (``writer="inline"``) or through the writer process (`
 default), which feeds it the same calls in the same order, so both give the same bytes. The sink checks
 nothing the recorder has checked already (shapes, time order, antenna indices).
 
-``pack_tick`` / ``unpack_tick`` carry a normalized :class:`TickRecord` to the writer process as one small
-pickle: the arrays as raw bytes, their dtypes and shapes.
+``pack_tick`` / ``unpack_tick`` carry a normalized :class:`TickRecord` to the writer process: a small pickle
+(time, step, modes, the arrays' dtypes and shapes) followed by the arrays' own bytes.
 """
 
 from __future__ import annotations
 
 import os
-import pickle
 import struct
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import fields
-from typing import BinaryIO
+from typing import Any, BinaryIO
 
 import numpy as np
 from mcap.opcode import Opcode
@@ -226,31 +225,34 @@ class FileSink:
 
 # --- carrying ticks to the writer process -------------------------------------------------------------
 _ARRAY_FIELDS = tuple(f.name for f in fields(TickRecord) if f.name not in ("t_s", "step", "uav_mode"))
+_PAD = tuple(bytes(k) for k in range(8))
 
 
-def pack_tick(tk: TickRecord) -> bytes:
-    """A normalized tick as one pickle: (t_s, step, modes, [(dtype, shape)], array bytes), 8-byte aligned."""
+def pack_tick(tk: TickRecord) -> tuple[tuple, list[Any]]:
+    """A normalized tick as (meta, buffers): meta = (t_s, step, modes, [(dtype, shape)]) to pickle, and the arrays
+    themselves, each padded to 8 bytes, to send as they are (no copy) after it."""
     layout = []
-    parts = []
+    bufs: list[Any] = []
     for name in _ARRAY_FIELDS:
         a = getattr(tk, name)
         layout.append((a.dtype.str, a.shape))
-        b = a.tobytes()
-        parts.append(b)
-        if len(b) % 8:
-            parts.append(bytes(8 - len(b) % 8))
-    return pickle.dumps((tk.t_s, tk.step, tk.uav_mode.tolist(), layout, b"".join(parts)), protocol=5)
+        if a.nbytes:  # (an empty array has no bytes, and no view to cast)
+            bufs.append(a)
+        if a.nbytes % 8:
+            bufs.append(_PAD[8 - a.nbytes % 8])
+    return (tk.t_s, tk.step, tk.uav_mode.tolist(), layout), bufs
 
 
-def unpack_tick(data: bytes) -> TickRecord:
-    """The tick :func:`pack_tick` packed (its arrays read-only views of one buffer)."""
-    t_s, step, modes, layout, blob = pickle.loads(data)
+def unpack_tick(meta: tuple, raw: bytes) -> TickRecord:
+    """The tick :func:`pack_tick` packed, from its meta and the concatenated buffers (the arrays are read-only
+    views of ``raw``)."""
+    t_s, step, modes, layout = meta
     arrays = {}
     at = 0
     for name, (dtype, shape) in zip(_ARRAY_FIELDS, layout, strict=True):
         dt = np.dtype(dtype)
         count = int(np.prod(shape, dtype=np.int64))
-        arrays[name] = np.frombuffer(blob, dt, count, at).reshape(shape)
+        arrays[name] = np.frombuffer(raw, dt, count, at).reshape(shape)
         at += -(-count * dt.itemsize // 8) * 8
     return TickRecord(t_s=t_s, step=step, uav_mode=np.array(modes, dtype=object).reshape(-1), **arrays)
 

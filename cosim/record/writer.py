@@ -75,8 +75,8 @@ class _WriterProcess:
             file.close()  # the writer has its own descriptor
         os.close(r_ops)
         os.close(w_back)
-        self._out = open(w_ops, "wb", buffering=1 << 16)  # noqa: SIM115 - closed in close()
-        self._in = open(r_back, "rb", buffering=0)  # noqa: SIM115 - closed by the reader thread
+        self._out: int | None = w_ops  # closed in close()
+        self._in = r_back  # closed by the reader thread
         self.error: str | None = None
         self.mirror: Callable[[str, int, bytes], None] | None = None
         self._acks: dict[int, threading.Event] = {}
@@ -88,7 +88,8 @@ class _WriterProcess:
 
     def _read(self) -> None:
         try:
-            while (msg := proc.receive(self._in)) is not None:
+            while (got := proc.receive(self._in)) is not None:
+                msg = got[0]
                 kind = msg[0]
                 if kind == "mirror":
                     fn = self.mirror
@@ -107,7 +108,7 @@ class _WriterProcess:
                 elif kind == "closed":
                     self._closed.set()
         finally:
-            self._in.close()
+            os.close(self._in)
             if not self._closed.is_set() and self.error is None:
                 code = self.proc.poll()
                 self.error = f"the MCAP writer process ended unexpectedly (exit code {code})"
@@ -115,10 +116,12 @@ class _WriterProcess:
                 ev.set()
             self._closed.set()
 
-    def send(self, ops: list[tuple]) -> None:
+    def send(self, ops: list[tuple], buffers: Sequence[Any] = ()) -> None:
         try:
-            proc.send(self._out, ops)
-        except (BrokenPipeError, ValueError):  # the writer is gone (ValueError: our pipe already closed)
+            if self._out is None:
+                raise BrokenPipeError
+            proc.send(self._out, ops, buffers)
+        except BrokenPipeError:  # the writer is gone
             self._reader.join(timeout=5)
             raise RecorderError(self.error or "the MCAP writer process is gone") from None
 
@@ -135,8 +138,9 @@ class _WriterProcess:
             with contextlib.suppress(RecorderError):
                 self.send([*ops, ("close",)])
         finally:
-            with contextlib.suppress(OSError):
-                self._out.close()
+            if self._out is not None:
+                os.close(self._out)
+                self._out = None
             self._closed.wait()
             self._reader.join()
             self.proc.wait()
@@ -250,10 +254,10 @@ class Recorder:
         if self._proc is not None and self._proc.error is not None:
             raise RecorderError(f"{self.path}: the MCAP writer failed:\n{self._proc.error}")
 
-    def _handoff(self) -> None:
+    def _handoff(self, buffers: Sequence[Any] = ()) -> None:
         """Send the pending operations to the writer process (lock held)."""
         ops, self._pending = self._pending, []
-        self._proc.send(ops)  # type: ignore[union-attr]
+        self._proc.send(ops, buffers)  # type: ignore[union-attr]
 
     def write_tick(self, tick: TickRecord) -> None:
         """Record one tick (times must strictly increase). Raises ValueError on bad shapes."""
@@ -272,8 +276,9 @@ class Recorder:
                 if self._sink is not None:
                     self._sink.tick(tk, ns)
                 else:
-                    self._pending.append(("tick", ns, pack_tick(tk)))
-                    self._handoff()
+                    meta, buffers = pack_tick(tk)
+                    self._pending.append(("tick", ns, meta))
+                    self._handoff(buffers)
                 self._ticks += 1
                 self._last_ns = ns
                 self._dirty = True

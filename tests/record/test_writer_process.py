@@ -29,10 +29,14 @@ def test_pack_tick_round_trips_exactly():
     scene = synthetic_scene()
     for tk in synthetic_ticks(5, scene, n_pd=0):  # no pedestrians: empty arrays
         n = tk.normalized()
-        assert unpack_tick(pack_tick(n)).equals(n)
+        meta, bufs = pack_tick(n)
+        assert unpack_tick(meta, b"".join(bytes(b) for b in bufs)).equals(n)
     n = next(iter(synthetic_ticks(1, scene))).normalized()
     n.sinr_ub_db[0], n.r[1] = float("nan"), float("-inf")
-    back = unpack_tick(pack_tick(n))
+    meta, bufs = pack_tick(n)
+    raw = b"".join(bytes(b) for b in bufs)
+    assert len(raw) % 8 == 0
+    back = unpack_tick(meta, raw)
     assert back.equals(n) and back.link_mask.dtype == bool and back.uav_mode.tolist() == n.uav_mode.tolist()
 
 
