@@ -125,10 +125,10 @@ class TickRecord:
         )
         if not np.isfinite(out.t_s) or out.t_s < 0:
             raise ValueError(f"t_s: expected a finite time >= 0, got {self.t_s!r}")
-        for f in fields(out):
-            v = getattr(out, f.name)
-            if isinstance(v, np.ndarray) and f.name not in ("pd_xyz", "pd_ids", "gd_xyz") and v.shape[0] != n:
-                raise ValueError(f"{f.name}: expected {n} rows (one per UAV), got shape {v.shape}")
+        for name in _UAV_ROW_FIELDS:
+            v = getattr(out, name)
+            if v.shape[0] != n:
+                raise ValueError(f"{name}: expected {n} rows (one per UAV), got shape {v.shape}")
         if out.link_mask.shape != link_dev.shape:
             raise ValueError(f"link_mask: expected shape {link_dev.shape}, got {out.link_mask.shape}")
         if out.pd_ids.shape[0] != out.pd_xyz.shape[0]:
@@ -159,6 +159,11 @@ class TickRecord:
             elif a != b:
                 return False
         return True
+
+
+#: TickRecord's array fields with one row per UAV
+_UAV_ROW_FIELDS = tuple(f.name for f in fields(TickRecord)
+                        if f.name not in ("t_s", "step", "pd_xyz", "pd_ids", "gd_xyz"))
 
 
 @dataclass
