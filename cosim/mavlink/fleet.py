@@ -124,6 +124,7 @@ class Fleet:
         self._encoders: dict[tuple[int, str], mavlink2.MAVLink] = {}
         self._next_due: dict[str, float] = {}  # per transport: the earliest telemetry due (absent = recompute)
         self._frames: deque[Frame] | None = deque(maxlen=record_limit) if record_frames else None
+        self._owner_names: dict[Source, str] = {}  # str(owner), per owner seen (commands() reports it every tick)
         self.counters = {"frames_overflow": 0, "setpoints_rejected": 0, "splits_rejected": 0, "commands": 0,
                          "commands_refused": 0, "encode_errors": 0}
         self._handlers: dict[str, Callable[[Transport, Source, Address | None, Any], None]] = {
@@ -262,18 +263,25 @@ class Fleet:
 
     def commands(self) -> FleetCommands:
         """Per UAV: the velocity its mode asks for (ENU), who controls it, the latest power split."""
-        vel = np.zeros((self.n, 3))
-        ctrl = []
-        for v in self.vehicles:
-            vel[v.index] = v.velocity_enu()
-            ctrl.append(v.control)
-        split = (np.stack([v.power_split for v in self.vehicles]) if self.state.n_power
+        vehicles = self.vehicles
+        vel = np.array([v.command_velocity() for v in vehicles], dtype=float).reshape(self.n, 3)
+        ctrl = tuple(v.control for v in vehicles)
+        split = (np.array([v.power_split for v in vehicles], dtype=float) if self.state.n_power
                  else np.zeros((self.n, 0)))
+        names = self._owner_names
+        owners = []
+        for v in vehicles:
+            o = v.owner
+            if o is None:
+                owners.append(None)
+            else:
+                name = names.get(o)
+                if name is None:
+                    name = names[o] = str(o)
+                owners.append(name)
         return FleetCommands(
-            self.state.t_sim, vel, split, tuple(ctrl),
-            np.array([c is Control.POLICY for c in ctrl]), np.array([v.armed for v in self.vehicles]),
-            tuple(v.mode.px4_name for v in self.vehicles),
-            tuple(None if v.owner is None else str(v.owner) for v in self.vehicles))
+            self.state.t_sim, vel, split, ctrl, np.array([c is Control.POLICY for c in ctrl]),
+            np.array([v.armed for v in vehicles]), tuple(v.mode.px4_name for v in vehicles), tuple(owners))
 
     @property
     def stats(self) -> dict[str, dict[str, int]]:
@@ -329,22 +337,30 @@ class Fleet:
     def feed_datagram(self, transport: str, data: bytes, addr: Address | None = None) -> None:
         """Handle one datagram as if it had arrived on ``transport`` from ``addr``."""
         tr = self._transports[transport]
-        st = tr.stats
-        st.rx_datagrams += 1
-        by_sysid = self._by_sysid
-        for msg in tr.parser.parse(bytes(data), st):
+        tr.stats.rx_datagrams += 1
+        data = bytes(data)
+        lean = tr.parser.lean(data)  # the per-tick setpoints and power splits: plain fields, no pymavlink object
+        if lean is not None:
+            self._dispatch(tr, addr, lean.sysid, lean.compid, lean.name, lean.fields, data)
+            return
+        for msg in tr.parser.parse(data, tr.stats):
             header = msg.get_header()
-            src = Source(tr.name, header.srcSystem, header.srcComponent)
-            if src.sysid in by_sysid:
-                st.own_echo += 1
-                continue
-            st.rx_frames += 1
-            tr.note_client(addr, self._clock())
-            target = getattr(msg, "target_system", 0)
-            self._record("in", tr.name, target if target in by_sysid else 0, msg.get_msgbuf())
-            handler = self._handlers.get(msg.get_type())
-            if handler is not None:
-                handler(tr, src, addr, msg)
+            self._dispatch(tr, addr, header.srcSystem, header.srcComponent, msg.get_type(), msg, msg.get_msgbuf())
+
+    def _dispatch(self, tr: Transport, addr: Address | None, sysid: int, compid: int, name: str, msg: Any,
+                  raw: bytes | bytearray) -> None:
+        """One good frame (a pymavlink message, or ``wire.decode_lean``'s fields): record it, then its handler."""
+        by_sysid = self._by_sysid
+        if sysid in by_sysid:
+            tr.stats.own_echo += 1
+            return
+        tr.stats.rx_frames += 1
+        tr.note_client(addr, self._clock())
+        target = getattr(msg, "target_system", 0)
+        self._record("in", tr.name, target if target in by_sysid else 0, raw)
+        handler = self._handlers.get(name)
+        if handler is not None:
+            handler(tr, Source(tr.name, sysid, compid), addr, msg)
 
     def _pack(self, v: Vehicle, tr: Transport, msg: Any) -> bytes:
         enc = self._encoders[(v.index, tr.name)]

@@ -29,6 +29,7 @@ LANDED_EPS_M = 0.15  # height above ground below which the vehicle counts as lan
 POS_GAIN = 1.0  # 1/s, P gain of hold / position setpoints / takeoff approach
 MAX_SETPOINT_SOURCES = 8
 STALE_SETPOINT_S = 5.0
+_SPLIT_HEAD = struct.Struct("<IBB")  # the power split's TUNNEL payload: time_boot_ms, first index, total m
 
 R = mavlink2  # short alias for MAV_RESULT_* etc.
 ACCEPTED = R.MAV_RESULT_ACCEPTED
@@ -370,6 +371,18 @@ class Vehicle:
 
     def velocity_enu(self) -> np.ndarray:
         """The velocity the current mode commands, ENU m/s (zero when disarmed)."""
+        return np.array(self.command_velocity(), dtype=float)
+
+    def command_velocity(self) -> np.ndarray:
+        """As :meth:`velocity_enu`, but the policy's setpoint comes as it is stored (not a copy): read, don't write."""
+        if self.armed and self.mode is Mode.OFFBOARD and self.state.have_state and self.owner is not None \
+                and self.owner == self.policy:
+            sp = self.setpoints.get(self.owner)
+            if sp is not None and sp.pos_enu is None:  # the policy's velocity, applied as sent (the env limits it)
+                return sp.vel_enu
+        return self._mode_velocity()
+
+    def _mode_velocity(self) -> np.ndarray:
         out = np.zeros(3)
         if not self.armed or not self.state.have_state:
             return out
@@ -449,20 +462,15 @@ class Vehicle:
             return False
         if frame in _BODY_FRAMES:  # forward, right, down -> north, east, down
             yaw = self.heading()
-            c, s = math.cos(yaw), math.sin(yaw)
-
-            def to_enu(a: float, b: float, d: float) -> np.ndarray:
-                return np.array([a * s + b * c, a * c - b * s, -d], dtype=float)
+            c, sn = math.cos(yaw), math.sin(yaw)
+            vel = (np.array((m.vx * sn + m.vy * c, m.vx * c - m.vy * sn, -m.vz), dtype=float) if use_vel
+                   else np.zeros(3))
+            pos = np.array((m.x * sn + m.y * c, m.x * c - m.y * sn, -m.z), dtype=float) if use_pos else None
         else:
-            def to_enu(a: float, b: float, d: float) -> np.ndarray:
-                return np.array([b, a, -d], dtype=float)
-
-        vel = to_enu(m.vx, m.vy, m.vz) if use_vel else np.zeros(3)
-        pos = None
-        if use_pos:
-            pos = to_enu(m.x, m.y, m.z)
-            if frame != mavlink2.MAV_FRAME_LOCAL_NED:
-                pos = pos + self.pos
+            vel = np.array((m.vy, m.vx, -m.vz), dtype=float) if use_vel else np.zeros(3)
+            pos = np.array((m.y, m.x, -m.z), dtype=float) if use_pos else None
+        if pos is not None and frame != mavlink2.MAV_FRAME_LOCAL_NED:
+            pos = pos + self.pos
         self._sp_seq += 1
         self.setpoints[src] = Setpoint(src, self._link_now(src.transport), self._sp_seq, vel, pos,
                                        float(m.yaw) if use_yaw else None)
@@ -480,13 +488,14 @@ class Vehicle:
         """
         if src != self.policy or len(payload) < 6:
             return False
-        t_ms, first, total = struct.unpack_from("<IBB", payload)
+        t_ms, first, total = _SPLIT_HEAD.unpack_from(payload)
         k = (len(payload) - 6) // 4
         if total != self.state.n_power or (len(payload) - 6) % 4 or k == 0 or first + k > total:
             return False
-        vals = np.frombuffer(payload, dtype="<f4", count=k, offset=6).astype(float)
-        if not math.isfinite(vals.sum()):  # NaN or inf anywhere (float32 values cannot overflow a float64 sum)
+        values = struct.unpack_from(f"<{k}f", payload, 6)  # float32 -> Python float (float64), exactly
+        if not all(map(math.isfinite, values)):  # NaN or inf anywhere
             return False
+        vals = np.array(values)
         if first == 0 and k == total:  # the whole split in one frame (m <= 30): nothing to assemble
             self.power_split = vals
             self.power_split_source = src

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import operator
 import struct
-from typing import Any
+from typing import Any, NamedTuple
 
 from pymavlink.dialects.v20 import common as mavlink2
 
@@ -117,3 +117,78 @@ class FastDecoder:
         m._crc = crc
         m._header = mavlink2.MAVLink_header(msgid, incompat, compat, mlen, seq, sysid, compid)
         return m
+
+
+class SetpointFields(NamedTuple):
+    """SET_POSITION_TARGET_LOCAL_NED's fields in wire order, as pymavlink decodes them (attribute names too)."""
+
+    time_boot_ms: int
+    x: float
+    y: float
+    z: float
+    vx: float
+    vy: float
+    vz: float
+    afx: float
+    afy: float
+    afz: float
+    yaw: float
+    yaw_rate: float
+    type_mask: int
+    target_system: int
+    target_component: int
+    coordinate_frame: int
+
+
+class TunnelFields(NamedTuple):
+    """TUNNEL's fields; ``payload`` is the whole 128-byte array as bytes (pymavlink: a list of 128 ints)."""
+
+    payload_type: int
+    target_system: int
+    target_component: int
+    payload_length: int
+    payload: bytes
+
+
+class LeanFrame(NamedTuple):
+    """One frame ``decode_lean`` accepted: its sender, message name and fields."""
+
+    sysid: int
+    compid: int
+    name: str  # "SET_POSITION_TARGET_LOCAL_NED" or "TUNNEL"
+    fields: SetpointFields | TunnelFields
+
+
+_SETPOINT_ID, _SETPOINT_CRC, _SETPOINT_SIZE = SETPOINT.id, int(SETPOINT.crc_extra), _SETPOINT_PAYLOAD.size
+_TUNNEL_ID, _TUNNEL_CRC = TUNNEL.id, int(TUNNEL.crc_extra)
+_TUNNEL_SIZE = _TUNNEL_HEAD.size + TUNNEL_PAYLOAD_MAX
+_SETPOINT_NAME, _TUNNEL_NAME = SETPOINT.msgname, TUNNEL.msgname
+_make_setpoint = SetpointFields._make
+_unpack_setpoint = _SETPOINT_PAYLOAD.unpack_from
+_unpack_tunnel_head = _TUNNEL_HEAD.unpack_from
+
+
+def decode_lean(data: bytes) -> LeanFrame | None:
+    """An unsigned MAVLink 2 SET_POSITION_TARGET_LOCAL_NED or TUNNEL frame that is all of ``data``, after the
+    checks ``FastDecoder`` makes (no incompat flags, length, CRC), as plain fields; None for anything else, which
+    the caller hands to the full parser (it counts the bad ones)."""
+    n = len(data)
+    if n < 12 or data[0] != mavlink2.PROTOCOL_MARKER_V2 or data[2] != 0 or data[1] != n - 12:
+        return None
+    msgid = data[7] | (data[8] << 8) | (data[9] << 16)
+    if msgid == _SETPOINT_ID:
+        crc_extra, size = _SETPOINT_CRC, _SETPOINT_SIZE
+    elif msgid == _TUNNEL_ID:
+        crc_extra, size = _TUNNEL_CRC, _TUNNEL_SIZE
+    else:
+        return None
+    if data[n - 2] | (data[n - 1] << 8) != crc16(data[1:n - 2], crc_extra):
+        return None
+    payload = data[10:n - 2]
+    if len(payload) < size:  # MAVLink 2 cut the trailing zeros
+        payload += bytes(size - len(payload))
+    if msgid == _SETPOINT_ID:
+        return LeanFrame(data[5], data[6], _SETPOINT_NAME, _make_setpoint(_unpack_setpoint(payload)))
+    ptype, target_system, target_component, plen = _unpack_tunnel_head(payload)
+    array = payload[_TUNNEL_HEAD.size:_TUNNEL_SIZE]  # pymavlink too reads only the message's own size
+    return LeanFrame(data[5], data[6], _TUNNEL_NAME, TunnelFields(ptype, target_system, target_component, plen, array))

@@ -40,10 +40,17 @@ def test_pack_and_decode_match_pymavlink() -> None:
             assert (a.get_msgbuf(), a.get_payload(), a.get_crc(), a._signed) == \
                 (b.get_msgbuf(), b.get_payload(), b.get_crc(), b._signed)
             assert vars(a.get_header()) == vars(b.get_header())
+            lean = wire.decode_lean(theirs)
+            assert (lean.sysid, lean.compid, lean.name) == (190, 191, a.get_type())
+            for name in a.get_fieldnames():  # the same values under the same names (TUNNEL's array as bytes)
+                x, y = getattr(a, name), getattr(lean.fields, name)
+                assert (bytes(x) == y) if name == "payload" else (x == y or (x != x and y != y)), name
             corrupt = bytearray(theirs)
             corrupt[-1] ^= 0x01
             assert fast.decode(bytes(corrupt)) is None  # left to pymavlink, which reports the bad CRC
             assert fast.decode(theirs[:-3]) is None
+            assert wire.decode_lean(bytes(corrupt)) is None and wire.decode_lean(theirs[:-3]) is None
+            assert wire.decode_lean(theirs + b"\0") is None  # not exactly one frame
 
 
 def test_fast_decoder_leaves_other_frames_to_pymavlink() -> None:
@@ -51,3 +58,9 @@ def test_fast_decoder_leaves_other_frames_to_pymavlink() -> None:
     hb = mavlink2.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(enc)
     assert wire.FastDecoder().decode(hb) is None
     assert wire.FastDecoder().decode(b"\xfe" + hb[1:]) is None  # MAVLink 1
+    assert wire.decode_lean(hb) is None and wire.decode_lean(b"\xfe" + hb[1:]) is None
+    enc = mavlink2.MAVLink(None, 190, 191)
+    sp = mavlink2.MAVLink_set_position_target_local_ned_message(0, 3, 1, 1, 3527, *[0.0] * 11).pack(enc)
+    flagged = bytearray(sp)
+    flagged[2] = 0x02  # an unknown incompat flag: for the parser to count as malformed
+    assert wire.decode_lean(bytes(flagged)) is None
