@@ -261,7 +261,7 @@ class CoSimulation:
         self._publish()  # its telemetry goes out with the next tick's poll (or while pacing)
         self.last_record = self.tick_record(action, rewards, infos, cmds)
         if self.recorder is not None:
-            self.recorder.write_tick(self.last_record)
+            self.recorder.write_tick(self.last_record, trusted=True)  # built by tick_record: shapes hold
             for fr in self.fleet.drain_frames():
                 direction = "to_uav" if fr.direction == "in" else "from_uav"
                 self.recorder.write_mavlink(env.t_s, direction, fr.sysid, fr.data)

@@ -38,6 +38,8 @@ import traceback
 from collections.abc import Sequence
 from typing import Any, BinaryIO
 
+import numpy as np
+
 from cosim.record.sink import FileSink, unpack_tick
 from cosim.world.geo import GeoFrame
 
@@ -52,9 +54,8 @@ def send(fd: int, obj: Any, buffers: Sequence[Any] = ()) -> None:
     """One message: the lengths, ``obj`` pickled, then ``buffers`` (bytes-like, C-contiguous) as they are, in one
     ``writev`` when the pipe takes it all (blocking until it does)."""
     data = pickle.dumps(obj, protocol=5)
-    views = [memoryview(b).cast("B") for b in buffers]
-    raw = sum(v.nbytes for v in views)
-    parts = [_HEAD.pack(len(data), raw), data, *views]
+    raw = sum(b.nbytes if isinstance(b, np.ndarray | memoryview) else len(b) for b in buffers)
+    parts = [_HEAD.pack(len(data), raw), data, *buffers]  # writev takes the arrays' buffers as they are
     done = os.writev(fd, parts)
     total = _HEAD.size + len(data) + raw
     if done < total:  # a partial write (full pipe, signal): write the rest

@@ -143,6 +143,28 @@ class TickRecord:
                              f"(0..{n_dev - 1})")
         return out
 
+    def canonical(self) -> TickRecord:
+        """:meth:`normalized`'s conversions without its checks (shapes, row counts, ids, device indices), for ticks
+        built by code that guarantees them (the co-simulation loop): for such a tick the same record, cheaper."""
+        f64, i64, asc = np.float64, np.int64, np.ascontiguousarray
+
+        def points(a: np.ndarray) -> np.ndarray:
+            return asc(a, dtype=f64) if np.size(a) else asc(np.reshape(a, (-1, 3)), dtype=f64)
+
+        act = asc(self.action, dtype=f64)
+        return TickRecord(
+            t_s=float(self.t_s), step=int(self.step), uav_pos=asc(self.uav_pos, dtype=f64),
+            uav_vel=asc(self.uav_vel, dtype=f64), uav_battery_frac=asc(self.uav_battery_frac, dtype=f64),
+            uav_energy_j=asc(self.uav_energy_j, dtype=f64),
+            uav_mode=np.asarray([str(s) for s in np.asarray(self.uav_mode).reshape(-1)], dtype=object),
+            pd_xyz=points(self.pd_xyz),
+            pd_ids=asc(self.pd_ids, dtype=i64) if np.size(self.pd_ids) else asc(np.reshape(self.pd_ids, -1), dtype=i64),
+            gd_xyz=points(self.gd_xyz), serving_antenna=asc(self.serving_antenna, dtype=i64),
+            sinr_ub_db=asc(self.sinr_ub_db, dtype=f64), link_dev=asc(self.link_dev, dtype=i64),
+            link_mask=asc(self.link_mask, dtype=bool), link_capacity_bps=asc(self.link_capacity_bps, dtype=f64),
+            power_split=asc(self.power_split, dtype=f64), action=act.reshape(-1, 1) if act.ndim == 1 else act,
+            r=asc(self.r, dtype=f64), r_hat=asc(self.r_hat, dtype=f64), qos=asc(self.qos, dtype=f64))
+
     def equals(self, other: TickRecord) -> bool:
         """Field-by-field equality (NaN equals NaN)."""
         for f in fields(self):

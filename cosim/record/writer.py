@@ -259,16 +259,20 @@ class Recorder:
         ops, self._pending = self._pending, []
         self._proc.send(ops, buffers)  # type: ignore[union-attr]
 
-    def write_tick(self, tick: TickRecord) -> None:
-        """Record one tick (times must strictly increase). Raises ValueError on bad shapes."""
-        tk = tick.normalized()
+    def write_tick(self, tick: TickRecord, *, trusted: bool = False) -> None:
+        """Record one tick (times must strictly increase). Raises ValueError on bad shapes.
+
+        ``trusted``: the caller guarantees shapes, row counts and indices (the co-simulation loop, which builds the
+        tick from the env's arrays): only the dtypes are made canonical (``TickRecord.canonical``) and the time
+        order checked; the file is the same."""
+        tk = tick.canonical() if trusted else tick.normalized()
         ns = ns_of(tk.t_s)
         main = self._enter()
         try:
             with self._lock:
                 self._check_open()
                 k = tk.serving_antenna
-                if k.size and (k.min() < -1 or k.max() >= self._n_antennas):
+                if not trusted and k.size and (k.min() < -1 or k.max() >= self._n_antennas):
                     raise ValueError(f"serving_antenna: expected -1 or an antenna index below "
                                      f"{self._n_antennas} (site-major), got {k.tolist()}")
                 if ns <= self._last_ns:

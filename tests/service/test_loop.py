@@ -70,6 +70,24 @@ def test_same_seed_same_payloads(tiny, tmp_path):
     assert not all(x.equals(y) for x, y in zip(ta, iter_ticks(c), strict=False))
 
 
+def test_the_loop_records_its_ticks_as_normalized_would(tiny):
+    """The loop writes its own ticks with ``trusted=True``: ``canonical`` must give what ``normalized`` gives."""
+    from dataclasses import fields
+
+    with CoSimulation(RunConfig(scenario=str(tiny), seed=3, mavlink_udp=False)) as sim:
+        for _ in range(10):
+            sim.step()
+            a, b = sim.last_record.canonical(), sim.last_record.normalized()
+            for f in fields(a):
+                x, y = getattr(a, f.name), getattr(b, f.name)
+                assert type(x) is type(y), f.name
+                if isinstance(x, np.ndarray):
+                    assert x.dtype == y.dtype and x.shape == y.shape and x.flags.c_contiguous, f.name
+                    assert x.tobytes() == y.tobytes() if x.dtype != object else x.tolist() == y.tolist(), f.name
+                else:
+                    assert x == y, f.name
+
+
 def _start_paced_run(tiny, out: Path) -> subprocess.Popen:
     """`cosim run` at 20x real time in a subprocess; returns once its log has some ticks in it."""
     cmd = [sys.executable, "-m", "cosim", "run", "--scenario", str(tiny), "--realtime", "20", "--no-mavlink-udp",
