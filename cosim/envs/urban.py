@@ -99,12 +99,26 @@ class UrbanConfig:
     # "black death" for libraries that need a fixed agent set (SuperSuit's vector envs): finished UAVs stay in
     # `agents` with zero observations and rewards, and every agent is terminated/truncated at the episode's end
     keep_finished: bool = False
+    # how the destination enters the observation (docs/ENVIRONMENT.md): "direction" = the unit vector
+    # towards it (shrinking inside d_end) and the distance on a log scale; "absolute" = its position in
+    # the area frame and d_D / area size (the encoding of checkpoints written before this field existed)
+    destination_obs: str = "direction"
+
+    def __post_init__(self) -> None:
+        if self.destination_obs not in DESTINATION_OBS:
+            raise CosimError(f"destination_obs must be one of {', '.join(DESTINATION_OBS)}, "
+                             f"got {self.destination_obs!r}")
+
+
+DESTINATION_OBS = ("direction", "absolute")
 
 
 def urban_config_from_dict(d: dict[str, Any]) -> UrbanConfig:
-    """Inverse of :func:`env_config_dict` (e.g. a checkpoint's env config); unknown keys are an error."""
+    """Inverse of :func:`env_config_dict` (e.g. a checkpoint's env config); unknown keys are an error.
+    A dict without ``destination_obs`` predates that field and so had the ``"absolute"`` encoding."""
     d = dict(d)
     reward = RewardWeights(**d.pop("reward", {}))
+    d.setdefault("destination_obs", "absolute")
     return UrbanConfig(reward=reward, **d)
 
 
@@ -487,8 +501,15 @@ class UrbanEnv(ParallelEnv):
         L = self.obs_layout
         obs = np.zeros((n, self.obs_dim), np.float32)
         obs[:, L["position"]] = (self.pos - centre) / half
-        obs[:, L["destination"]] = (self.dest - centre) / half
-        obs[:, L["distance"]] = (q["d_D"] / scale)[:, None]
+        if self.config.destination_obs == "direction":
+            # unit vector to the destination (|.| = d_D / d_end inside d_end) and log(1 + d_D / d_end) / log(1 +
+            # size / d_end): resolution where it matters (near arrival) instead of d_D / size (10 m = 0.0125)
+            d_end = sc.episode.d_end_m
+            obs[:, L["destination"]] = (self.dest - self.pos) / np.maximum(q["d_D"], d_end)[:, None]
+            obs[:, L["distance"]] = (np.log1p(q["d_D"] / d_end) / np.log1p(scale / d_end))[:, None]
+        else:
+            obs[:, L["destination"]] = (self.dest - centre) / half
+            obs[:, L["distance"]] = (q["d_D"] / scale)[:, None]
         j = q["closest"]
         has = np.isfinite(q["d_u"])
         rel = np.where(has[:, None], self.pos[j] - self.pos, 0.0)

@@ -72,6 +72,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     if not maps:
         raise CosimError("--maps names no map")
     env_ov = {k: v for k, v in policy.env_config.items() if k not in ("feature_dim", "keep_finished")}
+    env_ov.setdefault("destination_obs", "absolute")  # a checkpoint from before that field
     env = make_env(",".join(maps), policy.feature_dim, env_ov)
     try:
         if env.n_uav != policy.n_uav:

@@ -161,6 +161,47 @@ def test_secondary_reward_and_entities(env):
     assert ent["gd"]["xyz"].shape == (10, 3) and ent["pd"]["mask"].shape == (20,)
 
 
+def test_destination_observation_encodings(tiny):
+    from cosim.envs.urban import urban_config_from_dict
+    from cosim.errors import CosimError
+
+    e = UrbanEnv(str(tiny))
+    try:
+        obs, _ = e.reset(seed=0)
+        sc = e.current.scenario
+        x0, y0, x1, y1 = sc.area.bounds
+        size, d_end = max(x1 - x0, y1 - y0), sc.episode.d_end_m
+        L = e.obs_layout
+        for a, o in obs.items():
+            i = e._index[a]
+            rel = e.dest[i] - e.pos[i]
+            d = np.linalg.norm(rel)
+            np.testing.assert_allclose(o[L["destination"]], rel / max(d, d_end), rtol=1e-6)
+            assert o[L["distance"]][0] == pytest.approx(np.log1p(d / d_end) / np.log1p(size / d_end), rel=1e-6)
+        # at the destination: a zero vector and distance 0; 10 m out: |u| = 1
+        e.pos[0] = e.dest[0]
+        e.pos[1] = e.dest[1] + [d_end, 0, 0]
+        e._prev = e._quantities(e.radio_tick)
+        o = e._observe(e.radio_tick)
+        assert np.all(o["uav_0"][L["destination"]] == 0) and o["uav_0"][L["distance"]][0] == 0
+        np.testing.assert_allclose(o["uav_1"][L["destination"]], [-1, 0, 0], atol=1e-6)
+    finally:
+        e.close()
+    a = UrbanEnv(str(tiny), config=UrbanConfig(destination_obs="absolute"))
+    try:
+        obs, _ = a.reset(seed=0)
+        c = np.array([(x0 + x1) / 2, (y0 + y1) / 2, 0.0])
+        half = np.array([(x1 - x0) / 2, (y1 - y0) / 2, sc.uavs.altitude_max_m])
+        np.testing.assert_allclose(obs["uav_0"][a.obs_layout["destination"]], (a.dest[0] - c) / half, rtol=1e-6)
+    finally:
+        a.close()
+    # a checkpoint's env config from before the field had the absolute encoding
+    assert urban_config_from_dict({"logit_scale": 3.0}).destination_obs == "absolute"
+    assert urban_config_from_dict({"destination_obs": "direction"}).destination_obs == "direction"
+    with pytest.raises(CosimError, match="destination_obs"):
+        UrbanConfig(destination_obs="polar")
+
+
 def test_features_slot_is_filled(tiny):
     e = UrbanEnv(str(tiny), config=UrbanConfig(feature_dim=4))
     try:
