@@ -63,7 +63,7 @@ def main() -> None:
                 t = pc()
                 env.step(acts)
                 env_t.append(pc() - t)
-                pds.append(int(env._pds.mask.sum()))
+                pds.append(int(env.pedestrians.mask.sum()))
             done += args.block
             for _ in range(args.block):
                 t = pc()

@@ -26,8 +26,10 @@ battery or leave the task box terminate and leave ``agents``; all are truncated 
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 from functools import lru_cache, partial
+from types import MappingProxyType
 from typing import Any
 
 import numba
@@ -192,6 +194,7 @@ class UrbanEnv(ParallelEnv):
         self.possible_agents = [f"uav_{i}" for i in range(self.n_uav)]
         self.agents: list[str] = []
         self._index = {a: i for i, a in enumerate(self.possible_agents)}
+        self.agent_index: Mapping[str, int] = MappingProxyType(self._index)  # agent -> row of the (n_uav, ...) arrays
         m = self.m
         layout: dict[str, slice] = {}
         off = 0
@@ -455,9 +458,21 @@ class UrbanEnv(ParallelEnv):
             self._maps[name] = _MapState(sc, world, gd, radio, params, utype)
         return self._maps[name]
 
-    def _vmax(self) -> tuple[float, float]:
+    def velocity_limits(self) -> tuple[float, float]:
+        """(v_xy, v_z) in m/s on the current map: the config's limits, else the UAV type's."""
         t = self.current.uav
         return (self.config.v_xy_mps or t.v_max_h, self.config.v_z_mps or t.v_max_z)
+
+    _vmax = velocity_limits
+
+    def map_world(self, name: str | None = None) -> World:
+        """The :class:`~cosim.world.world.World` of map ``name`` (default: the current one), loaded on demand."""
+        return self.current.world if name is None else self._map(name).world
+
+    @property
+    def pedestrians(self) -> Any:
+        """This step's PD slots from the SUMO session (``xyz`` (pd_max, 3), ``mask`` (pd_max,))."""
+        return self._pds
 
     def _decode(self, actions: dict[str, np.ndarray]) -> np.ndarray:
         """Actions (n, 3 + m) clipped to [-1, 1]; the first bad action in dict order raises ActionError."""

@@ -33,10 +33,10 @@ def run_episode(policy: Policy, env: Any, seed: int, map_name: str | None = None
             env.set_features(f)
         obs[:] = 0.0
         for a, o in obs_d.items():
-            obs[env._index[a]] = o
+            obs[env.agent_index[a]] = o
         act = policy.act(obs, ent, features=f)
         agents = list(env.agents)
-        obs_d, rew, _, _, infos = env.step({a: act[env._index[a]] for a in agents})
+        obs_d, rew, _, _, infos = env.step({a: act[env.agent_index[a]] for a in agents})
         ep_r += sum(rew.values())
         ep_rh += sum(infos[a]["reward_secondary"] for a in agents)
         paths.append(env.pos.copy())
@@ -78,8 +78,7 @@ def plot_trajectories(env: Any, episode: dict[str, Any], path: str | Path, title
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    env._map(episode["map"])
-    world = env._maps[episode["map"]].world
+    world = env.map_world(episode["map"])
     dsm = world.dsm
     fig = plt.figure(figsize=(8, 7))
     ax = fig.add_subplot(111, projection="3d")

@@ -52,7 +52,7 @@ def collect_snapshots(env: Any, maps: tuple[str, ...], episodes_per_map: int, ev
     for mi, name in enumerate(maps):
         for ep in range(episodes_per_map):
             env.reset(seed=seed * 1000 + mi * 100 + ep, options={"map": name})
-            vxy, vz = env._vmax()
+            vxy, vz = env.velocity_limits()
             noise = 0.3 + 0.4 * ep / max(episodes_per_map - 1, 1)
             k = 0
             while env.agents:
@@ -63,7 +63,7 @@ def collect_snapshots(env: Any, maps: tuple[str, ...], episodes_per_map: int, ev
                 base = np.clip(d / np.array([vxy, vxy, vz]), -1, 1)
                 acts = {}
                 for a in env.agents:
-                    i = env._index[a]
+                    i = env.agent_index[a]
                     v = np.concatenate([base[i] + rng.normal(0, noise, 3), rng.uniform(-1, 1, env.m)])
                     acts[a] = np.clip(v, -1, 1).astype(np.float32)
                 env.step(acts)

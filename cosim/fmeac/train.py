@@ -282,10 +282,10 @@ class Trainer:
                 metrics: dict[str, Any] = {}
                 while env.agents:
                     agents = list(env.agents)
-                    idx = np.array([env._index[a] for a in agents])
+                    idx = np.array([env.agent_index[a] for a in agents])
                     obs[:] = 0.0
                     for a in agents:
-                        obs[env._index[a]] = obs_d[a]
+                        obs[env.agent_index[a]] = obs_d[a]
                     o = obs[idx, : self.spec.obs_dim]
                     if self.step < acfg.learning_starts:
                         act = self.rng.uniform(-1.0, 1.0, (len(idx), self.spec.act_dim)).astype(np.float32)

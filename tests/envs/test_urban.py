@@ -202,6 +202,17 @@ def test_destination_observation_encodings(tiny):
         UrbanConfig(destination_obs="polar")
 
 
+def test_public_accessors(env):
+    env.reset(seed=0)
+    assert dict(env.agent_index) == {a: i for i, a in enumerate(env.possible_agents)}
+    with pytest.raises(TypeError):
+        env.agent_index["uav_9"] = 9  # read-only
+    t = env.current.uav
+    assert env.velocity_limits() == (t.v_max_h, t.v_max_z)
+    assert env.map_world() is env.current.world
+    assert env.pedestrians.xyz.shape == (env.current.scenario.sumo.pd_max, 3)
+
+
 def test_features_slot_is_filled(tiny):
     e = UrbanEnv(str(tiny), config=UrbanConfig(feature_dim=4))
     try:
