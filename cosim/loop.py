@@ -191,6 +191,8 @@ class CoSimulation:
             raise CosimError("the live view serves the recorded topics: drop --no-record", field="--foxglove")
         self.tick = 0
         self._ids: dict[str, int] = {}
+        self._pd_key: tuple[list, np.ndarray, np.ndarray] | None = None  # (slot ids, mask, record ids) of last tick
+        self._dev_base: tuple[tuple[int, int], np.ndarray] | None = None  # ((n_gd, n_slots), the map's start)
 
     # -- set-up ---------------------------------------------------------------------------------
     def _engage(self) -> None:
@@ -236,10 +238,10 @@ class CoSimulation:
         return Recorder(out, frame=ms.world.frame, static=static, metadata=meta, attachments=attachments,
                         writer=self.cfg.record_writer)
 
-    def _publish(self) -> None:
+    def _publish(self, soc: np.ndarray | None = None) -> None:
         env = self.env
         ground = env.current.world.dsm.ground_at(env.pos[:, 0], env.pos[:, 1], outside=None)
-        self.fleet.publish_state(env.t_s, env.pos, env.vel, env.energy.soc, ground_z_m=ground)
+        self.fleet.publish_state(env.t_s, env.pos, env.vel, env.energy.soc if soc is None else soc, ground_z_m=ground)
 
     # -- the loop -------------------------------------------------------------------------------
     def step(self) -> bool:
@@ -258,8 +260,9 @@ class CoSimulation:
         cmds = self.fleet.commands()
         # the vehicles' decoded commands are what the env applies; the split only comes from the policy link
         self.obs, rewards, _, _, infos = env.apply(cmds.vel_enu, cmds.power_split)
-        self._publish()  # its telemetry goes out with the next tick's poll (or while pacing)
-        self.last_record = self.tick_record(action, rewards, infos, cmds)
+        soc = env.energy.soc  # (a computed property: once for the fleet and the record)
+        self._publish(soc)  # its telemetry goes out with the next tick's poll (or while pacing)
+        self.last_record = self.tick_record(action, rewards, infos, cmds, soc=soc)
         if self.recorder is not None:
             self.recorder.write_tick(self.last_record, trusted=True)  # built by tick_record: shapes hold
             for fr in self.fleet.drain_frames():
@@ -270,37 +273,57 @@ class CoSimulation:
         self.tick += 1
         return bool(env.agents)
 
-    def tick_record(self, action: np.ndarray, rewards: dict, infos: dict, cmds):
-        """The :class:`cosim.record.TickRecord` of the tick just simulated."""
+    def tick_record(self, action: np.ndarray, rewards: dict, infos: dict, cmds, *, soc: np.ndarray | None = None):
+        """The :class:`cosim.record.TickRecord` of the tick just simulated (``soc``: ``env.energy.soc``, if known)."""
         from cosim.record import TickRecord
 
         env = self.env
         tick = env.radio_tick
         pds = env._pds
-        slots = np.nonzero(pds.mask)[0]
-        known = self._ids
-        ids = np.array([known.setdefault(pds.ids[s], len(known)) for s in slots.tolist()], np.int64)
+        mask = pds.mask
+        slots = np.nonzero(mask)[0]
+        ids = self._pd_ids(pds.ids, mask, slots)
         n_gd = len(env.current.gd_xyz)
         # device index in the radio model: GDs, then PD slots; in the record: GDs, then the present PDs in order
-        dev_map = np.full(n_gd + len(pds.mask), -1, np.int64)
-        dev_map[:n_gd] = np.arange(n_gd)
-        dev_map[n_gd + slots] = n_gd + np.arange(len(slots))
-        link_dev = np.where(tick.connected_mask, dev_map[np.where(tick.connected_mask, tick.connected, 0)], -1)
+        dev_map = self._dev_map_base(n_gd, len(mask)).copy()
+        dev_map[n_gd + slots] = np.arange(n_gd, n_gd + len(slots))
+        cm = tick.connected_mask
+        link_dev = np.where(cm, dev_map[np.where(cm, tick.connected, 0)], -1)
+        index = env._index
         r = np.zeros(env.n_uav)
         r_hat = np.zeros(env.n_uav)
         for a, v in rewards.items():
-            r[env._index[a]] = v
-            r_hat[env._index[a]] = infos[a]["reward_secondary"]
+            i = index[a]
+            r[i] = v
+            r_hat[i] = infos[a]["reward_secondary"]
         alive = env.alive.tolist()
-        modes = np.array([m if alive[i] else env.metrics.outcome[i].upper() for i, m in enumerate(cmds.mode)],
-                         dtype=object)
-        rec = TickRecord(
-            t_s=env.t_s, step=self.tick, uav_pos=env.pos, uav_vel=env.vel, uav_battery_frac=env.energy.soc,
-            uav_energy_j=env.energy.ec_j, uav_mode=modes, pd_xyz=pds.xyz[slots], pd_ids=ids,
-            gd_xyz=env.current.gd_xyz, serving_antenna=tick.serving, sinr_ub_db=tick.sinr_ub_db, link_dev=link_dev,
-            link_mask=tick.connected_mask, link_capacity_bps=tick.capacity_bps, power_split=tick.split,
-            action=action, r=r, r_hat=r_hat, qos=tick.qos_total)
-        return rec
+        outcome = env.metrics.outcome
+        modes = np.array([m if alive[i] else outcome[i].upper() for i, m in enumerate(cmds.mode)], dtype=object)
+        return TickRecord(
+            t_s=env.t_s, step=self.tick, uav_pos=env.pos, uav_vel=env.vel,
+            uav_battery_frac=env.energy.soc if soc is None else soc, uav_energy_j=env.energy.ec_j, uav_mode=modes,
+            pd_xyz=pds.xyz[slots], pd_ids=ids, gd_xyz=env.current.gd_xyz, serving_antenna=tick.serving,
+            sinr_ub_db=tick.sinr_ub_db, link_dev=link_dev, link_mask=cm, link_capacity_bps=tick.capacity_bps,
+            power_split=tick.split, action=action, r=r, r_hat=r_hat, qos=tick.qos_total)
+
+    def _pd_ids(self, slot_ids: list, mask: np.ndarray, slots: np.ndarray) -> np.ndarray:
+        """The record's stable pedestrian ids (first seen, first numbered) of the present PDs, in slot order; the
+        same as last tick's when the slots did not change (most ticks)."""
+        key = self._pd_key
+        if key is not None and key[0] == slot_ids and np.array_equal(key[1], mask):
+            return key[2]
+        known = self._ids
+        ids = np.array([known.setdefault(slot_ids[s], len(known)) for s in slots.tolist()], np.int64)
+        ids.flags.writeable = False  # shared by the records of the ticks until the slots change
+        self._pd_key = (list(slot_ids), mask.copy(), ids)
+        return ids
+
+    def _dev_map_base(self, n_gd: int, n_slots: int) -> np.ndarray:
+        """GD g -> g, PD slots -> -1 (not present): the start of a tick's device map."""
+        if self._dev_base is None or self._dev_base[0] != (n_gd, n_slots):
+            self._dev_base = ((n_gd, n_slots), np.concatenate([np.arange(n_gd, dtype=np.int64),
+                                                               np.full(n_slots, -1, np.int64)]))
+        return self._dev_base[1]
 
     def run(self, on_tick: Callable[[CoSimulation], None] | None = None) -> RunSummary:
         """Run until the episode ends or ``cfg.ticks``; pace to ``cfg.realtime`` if set."""

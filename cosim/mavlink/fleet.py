@@ -34,7 +34,7 @@ from cosim.mavlink.policy import POLICY_COMPID, POLICY_SYSID, POLICY_TRANSPORT, 
 from cosim.mavlink.px4 import Mode
 from cosim.mavlink.signing import Signing, signing_timestamp_now
 from cosim.mavlink.transport import Address, Endpoint, InProcTransport, Transport, UdpTransport
-from cosim.mavlink.vehicle import ACCEPTED, DENIED, Command, Control, FleetState, Source, Vehicle, default_voltage
+from cosim.mavlink.vehicle import ACCEPTED, DENIED, Command, Control, FleetState, Source, Vehicle, all_finite
 from cosim.world.geo import GeoFrame
 
 MAVFTP_NAK = 129
@@ -229,35 +229,36 @@ class Fleet:
         """
         st = self.state
         n = self.n
-        pos = np.asarray(pos_enu, dtype=float).reshape(n, 3)
-        vel = np.asarray(vel_enu, dtype=float).reshape(n, 3)
-        bat = np.asarray(battery_frac, dtype=float).reshape(n)
-        if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(vel)) and np.all(np.isfinite(bat))
-                and math.isfinite(t_sim_s) and t_sim_s >= 0):
+        pos = np.array(pos_enu, dtype=float).reshape(n, 3)  # copies: the state keeps its own
+        vel = np.array(vel_enu, dtype=float).reshape(n, 3)
+        bat = np.array(battery_frac, dtype=float).reshape(n)
+        if not (all_finite(pos) and all_finite(vel) and all_finite(bat) and math.isfinite(t_sim_s)
+                and t_sim_s >= 0):
             raise ValueError("publish_state: non-finite state or negative time")
-        if st.have_state and t_sim_s > st.t_sim:
-            st.dt_last = float(t_sim_s) - st.t_sim
-        st.t_sim = float(t_sim_s)
-        st.pos = pos.copy()
-        st.vel = vel.copy()
-        st.battery = bat.copy()
         extra = {}
         for name, arr in (("battery_voltage_v", battery_voltage_v), ("ground_z_m", ground_z_m),
                           ("heading_rad", heading_rad)):
             if arr is not None:
-                a = np.asarray(arr, dtype=float).reshape(n).copy()
-                if not np.all(np.isfinite(a)):
+                a = np.array(arr, dtype=float).reshape(n)
+                if not all_finite(a):
                     raise ValueError(f"publish_state: non-finite {name}")
                 extra[name] = a
-        st.voltage = extra.get("battery_voltage_v", default_voltage(bat))
+        if st.have_state and t_sim_s > st.t_sim:
+            st.dt_last = float(t_sim_s) - st.t_sim
+        st.t_sim = float(t_sim_s)
+        st.pos = pos
+        st.vel = vel
+        st.battery = bat
+        st.voltage = extra.get("battery_voltage_v")  # None: default_voltage(bat), when telemetry asks
         if "ground_z_m" in extra:
             st.ground_z = extra["ground_z_m"]
         if "heading_rad" in extra:
             st.heading = extra["heading_rad"]
         else:
-            moving = np.hypot(vel[:, 0], vel[:, 1]) > 0.3
+            vx, vy = vel[:, 0], vel[:, 1]
+            moving = np.hypot(vx, vy) > 0.3
             if moving.any():
-                st.heading = np.where(moving, np.arctan2(vel[:, 0], vel[:, 1]), st.heading)
+                st.heading = np.where(moving, np.arctan2(vx, vy), st.heading)
         st.have_state = True
         st.invalidate()
 

@@ -18,7 +18,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from cosim.mavlink import px4, wire
 from cosim.mavlink.px4 import Mode
 from cosim.mavlink.transport import InProcTransport, LinkStats, Parser
-from cosim.mavlink.vehicle import Source
+from cosim.mavlink.vehicle import Source, all_finite
 
 if TYPE_CHECKING:
     from cosim.mavlink.fleet import Fleet
@@ -89,24 +89,44 @@ class PolicyLink:
         Values travel as float32 (MAVLink's type), so the env sees them rounded to float32.
         """
         fl = self._fleet
+        n = fl.n
         vel = np.asarray(vel_enu, dtype=float)
-        if vel.shape != (fl.n, 3) or not np.all(np.isfinite(vel)):
-            raise ValueError(f"vel_enu must be a finite ({fl.n}, 3) array, got shape {vel.shape}")
-        split = None
+        if vel.shape != (n, 3) or not all_finite(vel):
+            raise ValueError(f"vel_enu must be a finite ({n}, 3) array, got shape {vel.shape}")
         m = fl.state.n_power
+        split = None
         if power_split is not None and m > 0:
             split = np.asarray(power_split, dtype=float)
-            if split.shape != (fl.n, m) or not np.all(np.isfinite(split)):
-                raise ValueError(f"power_split must be a finite ({fl.n}, {m}) array, got shape {split.shape}")
+            if split.shape != (n, m) or not all_finite(split):
+                raise ValueError(f"power_split must be a finite ({n}, {m}) array, got shape {split.shape}")
         t_ms = fl.state.time_boot_ms
-        rows = vel.tolist()
-        split32 = None if split is None else split.astype("<f4")
-        for i, sysid in enumerate(fl.sysids):
-            self._setpoint(sysid, t_ms, rows[i])
-            if split32 is not None:
-                for payload in power_split_payloads(t_ms, split32[i]):
-                    self._send_payload(wire.TUNNEL, wire.tunnel_payload(sysid, px4.VEHICLE_COMPID,
-                                                                        px4.TUNNEL_POWER_SPLIT, payload))
+        enc = self._enc
+        seq, src_sys, src_comp = enc.seq, enc.srcSystem, enc.srcComponent
+        pack, setpoint_payload, tunnel_payload = wire.pack_v2, wire.setpoint_velocity_payload, wire.tunnel_payload
+        sp_id, sp_crc = wire.SETPOINT.id, wire.SETPOINT.crc_extra
+        tun_id, tun_crc = wire.TUNNEL.id, wire.TUNNEL.crc_extra
+        compid, frame, mask = px4.VEHICLE_COMPID, mavlink2.MAV_FRAME_LOCAL_NED, px4.MASK_VELOCITY
+        ptype = px4.TUNNEL_POWER_SPLIT
+        # one frame for the whole split (m <= 30): its header and the UAV's float32 row; else power_split_payloads
+        one = split is not None and m <= SPLIT_PER_FRAME
+        rows32 = split.astype("<f4").tobytes() if one else b""
+        head = _HEADER.pack(t_ms & 0xFFFFFFFF, 0, m) if one else b""
+        frames = []
+        for i, (ve, vn, vu) in enumerate(vel.tolist()):  # ENU -> NED: north = y, east = x, down = -z
+            sysid = fl.sysids[i]
+            frames.append(pack(sp_id, sp_crc, setpoint_payload(t_ms, sysid, compid, frame, mask, vn, ve, -vu), seq,
+                               src_sys, src_comp))
+            seq += 1
+            if split is None:
+                continue
+            payloads = [head + rows32[4 * m * i:4 * m * (i + 1)]] if one else power_split_payloads(t_ms, split[i])
+            for payload in payloads:
+                frames.append(pack(tun_id, tun_crc, tunnel_payload(sysid, compid, ptype, payload), seq, src_sys,
+                                   src_comp))
+                seq += 1
+        self._tr.to_fleet.extend(frames)
+        enc.seq = seq & 0xFF
+        self.stats.tx_frames += len(frames)
 
     def _command_msg(self, sysid: int, command: int, params: tuple[float, ...]) -> Any:
         p = list(params) + [0.0] * (7 - len(params))

@@ -144,13 +144,24 @@ class FleetState:
         self.pos = self.home.copy()
         self.vel = np.zeros((self.n, 3))
         self.battery = np.ones(self.n)
-        self.voltage = default_voltage(self.battery)
+        self.voltage = None  # default_voltage(battery), computed when telemetry first asks
         self.ground_z = self.home[:, 2].copy()
         self.heading = np.zeros(self.n)  # NED yaw, rad
         self._geo: tuple[np.ndarray, np.ndarray] | None = None
 
     def invalidate(self) -> None:
         self._geo = None
+
+    @property
+    def voltage(self) -> np.ndarray:
+        """Battery voltage per UAV, V: the published one, else ``default_voltage(battery)``."""
+        if self._voltage is None:
+            self._voltage = default_voltage(self.battery)
+        return self._voltage
+
+    @voltage.setter
+    def voltage(self, v: np.ndarray | None) -> None:
+        self._voltage = v
 
     def latlon(self) -> tuple[np.ndarray, np.ndarray]:
         """lat, lon (degrees) of every UAV; a position far outside the projection's domain clips."""
@@ -165,6 +176,11 @@ class FleetState:
     def time_boot_ms(self) -> int:
         """Sim time, not wall time: keeps published frames independent of the wall clock."""
         return int(self.t_sim * 1000.0) & 0xFFFFFFFF
+
+
+def all_finite(a: np.ndarray) -> bool:
+    """No NaN or inf in ``a`` (a finite sum says so at once; an overflowing one is checked element by element)."""
+    return math.isfinite(float(a.sum())) or bool(np.isfinite(a).all())
 
 
 def default_voltage(frac: np.ndarray) -> np.ndarray:
