@@ -167,6 +167,40 @@ def report(results: Path = RESULTS) -> str:
     return text
 
 
+def phases(workdir: str, results: Path = RESULTS, bins: int = 1000) -> str:
+    """Training success rate per ``bins`` env steps (mean over the seeds' training episodes) from the run
+    folders, appended to the table: shows when each algorithm learns to arrive and whether it keeps it."""
+    import csv
+
+    rows_out = []
+    width = 0
+    for algo in ALGOS:
+        runs = sorted(Path(workdir).glob(f"{algo}-s*/episodes.csv"))
+        if not runs:
+            continue
+        eps = [r for p in runs for r in csv.DictReader(p.open()) if r.get("success_rate") not in (None, "")]
+        if not eps:
+            continue
+        top = max(int(r["step"]) for r in eps)
+        cells = []
+        for lo in range(0, top, bins):
+            ch = [float(r["success_rate"]) for r in eps if lo < int(r["step"]) <= lo + bins]
+            cells.append(f"{sum(ch) / len(ch):.2f}" if ch else "-")
+        width = max(width, len(cells))
+        rows_out.append((f"{algo} ({len(runs)})", cells))
+    if not rows_out:
+        return ""
+    head = "| algorithm (seeds) | " + " | ".join(f"{(k + 1) * bins // 1000}k" for k in range(width)) + " |"
+    lines = ["", f"Training success rate per {bins} env steps (training maps, mean over the seeds' episodes):", "",
+             head, "|---" * (width + 1) + "|"]
+    lines += [f"| {name} | " + " | ".join(c + [""] * (width - len(c))) + " |" for name, c in rows_out]
+    text = "\n".join(lines) + "\n"
+    md = results.with_suffix(".md")
+    if md.is_file():
+        md.write_text(md.read_text() + text)
+    return text
+
+
 def curves(workdir: str, results: Path = RESULTS) -> None:
     """Training reward curves (episode reward vs env steps, 20-episode bins, mean over seeds) from the run
     folders, as ``benchmarks/results/fmeac_learning_curves.png``."""
@@ -220,7 +254,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     results = Path(args.results)
     if args.report:
-        print(report(results))
+        print(report(results) + phases(args.workdir, results))
         curves(args.workdir, results)
         return 0
     overrides = {k: json.loads(v) for k, v in (s.split("=", 1) for s in args.set)}
@@ -240,7 +274,7 @@ def main(argv: list[str] | None = None) -> int:
     with ctx.Pool(args.jobs, maxtasksperchild=1) as pool:
         for msg in pool.imap_unordered(_job_star, todo, chunksize=1):
             print(msg, flush=True)
-    print(report(results))
+    print(report(results) + phases(args.workdir, results))
     curves(args.workdir, results)
     return 0
 
