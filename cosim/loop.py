@@ -265,9 +265,8 @@ class CoSimulation:
         self.last_record = self.tick_record(action, rewards, infos, cmds, soc=soc)
         if self.recorder is not None:
             self.recorder.write_tick(self.last_record, trusted=True)  # built by tick_record: shapes hold
-            for fr in self.fleet.drain_frames():
-                direction = "to_uav" if fr.direction == "in" else "from_uav"
-                self.recorder.write_mavlink(env.t_s, direction, fr.sysid, fr.data)
+            self.recorder.write_mavlink_frames(env.t_s, [("to_uav" if fr.direction == "in" else "from_uav", fr.sysid,
+                                                          fr.data) for fr in self.fleet.drain_frames()])
         else:
             self.fleet.drain_frames()
         self.tick += 1

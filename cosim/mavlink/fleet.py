@@ -41,6 +41,9 @@ MAVFTP_NAK = 129
 MAVFTP_ERR_FILE_NOT_FOUND = 10
 
 
+_TUNNEL_NAME = mavlink2.MAVLink_tunnel_message.msgname
+
+
 class Frame(NamedTuple):
     """One MAVLink frame as sent or received, for recording."""
 
@@ -121,6 +124,8 @@ class Fleet:
         self.vehicles = [Vehicle(i, s, self.state, self._link_now, None) for i, s in enumerate(self.sysids)]
         self._by_sysid = {v.sysid: v for v in self.vehicles}
         self._transports: dict[str, Transport] = {}
+        self._poller = select.poll()  # the UDP sockets: one non-blocking check per poll for all of them
+        self._fds: dict[int, Transport] = {}
         self._encoders: dict[tuple[int, str], mavlink2.MAVLink] = {}
         self._next_due: dict[str, float] = {}  # per transport: the earliest telemetry due (absent = recompute)
         self._frames: deque[Frame] | None = deque(maxlen=record_limit) if record_frames else None
@@ -152,6 +157,10 @@ class Fleet:
     def _add_transport(self, tr: Transport, rates: dict[str, float]) -> None:
         self._transports[tr.name] = tr
         self._next_due.pop(tr.name, None)
+        fd = tr.fileno()
+        if fd is not None:
+            self._poller.register(fd, select.POLLIN)
+            self._fds[fd] = tr
         now = self._link_now(tr.name)
         for v in self.vehicles:
             v.add_link(tr.name, rates, now)
@@ -312,9 +321,16 @@ class Fleet:
     def poll(self) -> None:
         """Non-blocking: read and dispatch every link, update modes, send due telemetry and heartbeats."""
         wall = self._clock()
+        # one poll(2) for every socket, then read only those with data (or a pending error): an idle socket costs no
+        # recvfrom and no BlockingIOError
+        ready = {fd for fd, _ in self._poller.poll(0)} if self._fds else ()
         for tr in self._transports.values():
-            for data, addr in tr.recv():
-                self.feed_datagram(tr.name, data, addr)
+            fd = tr.fileno()
+            if fd is not None and fd not in ready:
+                continue
+            datagrams = tr.recv()
+            if datagrams:
+                self._feed(tr, datagrams)
         for v in self.vehicles:
             v.update()
         self._send_events(wall)
@@ -337,16 +353,58 @@ class Fleet:
 
     def feed_datagram(self, transport: str, data: bytes, addr: Address | None = None) -> None:
         """Handle one datagram as if it had arrived on ``transport`` from ``addr``."""
-        tr = self._transports[transport]
-        tr.stats.rx_datagrams += 1
-        data = bytes(data)
-        lean = tr.parser.lean(data)  # the per-tick setpoints and power splits: plain fields, no pymavlink object
-        if lean is not None:
-            self._dispatch(tr, addr, lean.sysid, lean.compid, lean.name, lean.fields, data)
-            return
-        for msg in tr.parser.parse(data, tr.stats):
-            header = msg.get_header()
-            self._dispatch(tr, addr, header.srcSystem, header.srcComponent, msg.get_type(), msg, msg.get_msgbuf())
+        self._feed(self._transports[transport], [(bytes(data), addr)])
+
+    def _feed(self, tr: Transport, datagrams: list[tuple[bytes, Address | None]]) -> None:
+        """One link's datagrams of a poll, in order. The per-tick setpoints and power splits (``Parser.lean``: plain
+        fields, no pymavlink object) are handled here in one pass, with the link's counters, the frame log and the
+        senders looked up once: the same checks and counters as ``_dispatch`` and its handlers, in the same order.
+        Everything else goes through the full parser and ``_dispatch``."""
+        stats = tr.stats
+        lean = tr.parser.lean
+        by_sysid = self._by_sysid
+        frames = self._frames
+        name = tr.name
+        sources: dict[tuple[int, int], Source] = {}
+        wall = None  # one clock reading for the poll's lean frames (the frame log's wall stamp)
+        for data, addr in datagrams:
+            stats.rx_datagrams += 1
+            f = lean(data)
+            if f is None:
+                for msg in tr.parser.parse(data, stats):
+                    header = msg.get_header()
+                    self._dispatch(tr, addr, header.srcSystem, header.srcComponent, msg.get_type(), msg,
+                                   msg.get_msgbuf())
+                continue
+            sysid, compid, mname, m = f
+            if sysid in by_sysid:
+                stats.own_echo += 1
+                continue
+            stats.rx_frames += 1
+            if wall is None:
+                wall = self._clock()
+            if addr is not None:
+                tr.note_client(addr, wall)
+            target = m.target_system
+            if frames is not None:
+                if len(frames) == frames.maxlen:
+                    self.counters["frames_overflow"] += 1
+                frames.append(Frame(wall, "in", name, target if target in by_sysid else 0, data))
+            src = sources.get((sysid, compid))
+            if src is None:
+                src = sources[(sysid, compid)] = Source(name, sysid, compid)
+            tunnel = mname == _TUNNEL_NAME
+            if tunnel and m.payload_type != px4.TUNNEL_POWER_SPLIT:
+                continue
+            # PX4's target rule (``_targets``, no broadcast for these two): compid 1 or 0, a sysid of ours
+            v = by_sysid.get(target) if m.target_component in (0, px4.VEHICLE_COMPID) else None
+            if v is None:
+                stats.wrong_target += 1
+            elif tunnel:
+                if not v.handle_power_split(m.payload[:min(m.payload_length, len(m.payload))], src):
+                    self.counters["splits_rejected"] += 1
+            elif not v.handle_setpoint(m, src):
+                self.counters["setpoints_rejected"] += 1
 
     def _dispatch(self, tr: Transport, addr: Address | None, sysid: int, compid: int, name: str, msg: Any,
                   raw: bytes | bytearray) -> None:

@@ -311,6 +311,34 @@ class Recorder:
             raise ValueError(f"direction: expected one of {sorted(rt.MAVLINK_TOPICS)}, got {direction!r}")
         self._write_event(("mav", ns_of(t_s), float(t_s), topic, int(sysid), bytes(raw)))
 
+    def write_mavlink_frames(self, t_s: float, frames: Iterable[tuple[str, int, bytes]]) -> None:
+        """Record raw MAVLink frames ``(direction, sysid, raw)`` at ``t_s``, in order: the same records as one
+        :meth:`write_mavlink` each, with the recorder's checks and lock taken once (the loop's frames of a tick)."""
+        ns, t = ns_of(t_s), float(t_s)
+        topics = rt.MAVLINK_TOPICS
+        ops = []
+        for direction, sysid, raw in frames:
+            topic = topics.get(direction)
+            if topic is None:
+                raise ValueError(f"direction: expected one of {sorted(topics)}, got {direction!r}")
+            ops.append(("mav", ns, t, topic, int(sysid), bytes(raw)))
+        if not ops:
+            return
+        main = self._enter()
+        try:
+            with self._lock:
+                self._check_open()
+                if self._sink is not None:
+                    for op in ops:
+                        self._sink.mavlink(*op[1:])
+                else:
+                    self._pending.extend(ops)  # they go with the next tick (or flush)
+                    if len(self._pending) >= _MAX_PENDING:
+                        self._handoff()
+                self._dirty = True
+        finally:
+            self._leave(main)
+
     def write_log(self, t_s: float, text: str, level: str = "info", name: str = "cosim") -> None:
         """Record a line on ``/log`` (foxglove.Log); ``level`` is debug/info/warning/error/fatal."""
         if level not in LOG_LEVELS:
