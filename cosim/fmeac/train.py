@@ -167,6 +167,12 @@ class Trainer:
         self.env = env if env is not None else make_env(cfg.maps, fm.dim, cfg.env)
         if env is not None and env.config.feature_dim != fm.dim:
             raise CosimError(f"the env has feature_dim {env.config.feature_dim}, the feature model {fm.dim}")
+        if ck is not None:  # a run continues on the observation encoding it started with
+            was = ck.get("env_config", {}).get("destination_obs", "absolute")
+            if was != self.env.config.destination_obs:
+                raise CosimError(f"--resume: the run was trained with destination_obs = {was!r}, this env uses "
+                                 f"{self.env.config.destination_obs!r} (pass it in the env overrides)",
+                                 file=self.ck_path)
         self.spec = Spec.from_env(self.env)
         self.algo = EAC(self.acfg, self.spec, fm)
         self.algo.generator.manual_seed(cfg.seed)

@@ -108,6 +108,9 @@ def test_resume_after_a_kill_equals_the_uninterrupted_run(tiny, tmp_path, monkey
         bad = _cfg(tiny, tmp_path / "killed", algo="nfm-eac", steps=300)
         bad.seed = 9
         Trainer(bad, resume=True)
+    with pytest.raises(CosimError, match="destination_obs"):  # a run keeps its observation encoding
+        Trainer(_cfg(tiny, tmp_path / "killed", algo="nfm-eac", steps=300, env={"destination_obs": "absolute"}),
+                resume=True)
 
 
 def test_same_seed_gives_the_same_first_losses(tiny, tmp_path):
