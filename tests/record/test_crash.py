@@ -125,9 +125,12 @@ def test_signal_during_writes_is_deferred_to_a_tick_boundary(tmp_path):
         rec = Recorder(out, frame=FRAME, static=scene, flush_interval_s=None)
         restore = install_signal_handlers(rec, signals=(signal.SIGALRM,))
         try:
-            signal.setitimer(signal.ITIMER_REAL, 0.01 + 0.007 * trial)
+            # one tick before the alarm, and the timer set inside the raises block: a loaded machine can
+            # deschedule the test for longer than the alarm (it then fires before the loop, or at setitimer)
+            rec.write_tick(ticks[0])
             with pytest.raises(SystemExit) as ei:
-                for t in ticks:
+                signal.setitimer(signal.ITIMER_REAL, 0.01 + 0.007 * trial)
+                for t in ticks[1:]:
                     rec.write_tick(t)
                 pytest.fail("the alarm did not fire")
             assert ei.value.code == 128 + signal.SIGALRM
