@@ -66,11 +66,7 @@ def _job(algo: str, seed: int, steps: int, workdir: str, eval_maps: str, eval_ep
     entry = {"algo": algo, "seed": seed, "steps": ck["counters"]["step"], "episodes": ck["counters"]["episode"],
              "train_wall_s": ck["counters"]["wall_s"], "eval_maps": list(maps), "summary": res["summary"],
              "eval": rows, "overrides": overrides, "wall_s_this_call": round(train_s, 1)}
-    res_dir = Path(results)
-    res_dir.mkdir(parents=True, exist_ok=True)
-    tmp = res_dir / f".{algo}-s{seed}.json.tmp"
-    tmp.write_text(json.dumps(entry, indent=1))
-    os.replace(tmp, res_dir / f"{algo}-s{seed}.json")
+    _write_entry(Path(results), entry)
     return f"{algo} s{seed}: reward {res['summary']['reward']:.1f} ({time.time() - t0:.0f} s)"
 
 
@@ -106,9 +102,17 @@ def reference(seed: int, eval_maps: str, eval_episodes: int, results: Path) -> s
     rows = [{k: v for k, v in r.items() if k not in ("paths", "dest")} for r in res["episodes"]]
     entry = {"algo": REFERENCE, "seed": seed, "steps": 0, "episodes": 0, "train_wall_s": 0.0,
              "eval_maps": list(maps), "summary": res["summary"], "eval": rows, "overrides": {}}
-    results.mkdir(parents=True, exist_ok=True)
-    (results / f"{REFERENCE}-s{seed}.json").write_text(json.dumps(entry, indent=1))
+    _write_entry(results, entry)
     return f"{REFERENCE} s{seed}: reward {res['summary']['reward']:.1f}"
+
+
+def _write_entry(results: Path, entry: dict) -> None:
+    """``results/ALGO-sSEED.json``, written atomically (a killed run leaves no half entry)."""
+    results.mkdir(parents=True, exist_ok=True)
+    name = f"{entry['algo']}-s{entry['seed']}.json"
+    tmp = results / f".{name}.tmp"
+    tmp.write_text(json.dumps(entry, indent=1))
+    os.replace(tmp, results / name)
 
 
 def _job_star(args: tuple) -> str:

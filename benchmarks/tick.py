@@ -62,9 +62,9 @@ def main() -> None:
                 obs = np.zeros((n, env.obs_dim), np.float32)
                 t = pc()
                 for a, o in on.obs.items():
-                    obs[env._index[a]] = o
+                    obs[env.agent_index[a]] = o
                 act = on.policy.act(obs, env.entities())
-                on.obs, *_ = env.step({a: act[env._index[a]] for a in env.agents})
+                on.obs, *_ = env.step({a: act[env.agent_index[a]] for a in env.agents})
                 t_off.append(pc() - t)
             for _ in range(args.block):
                 t = pc()

@@ -53,7 +53,7 @@ class DirectPolicy:
     def act(self, obs: np.ndarray, entities: dict[str, dict[str, np.ndarray]]) -> np.ndarray:
         u = entities["uav"]
         d = u["dest"] - u["xyz"]
-        vxy, vz = self.env._vmax()
+        vxy, vz = self.env.velocity_limits()
         a = np.zeros((len(d), 3 + self.env.m), np.float32)
         a[:, :3] = np.clip(d / np.array([vxy, vxy, vz]), -1.0, 1.0)
         return a
@@ -252,9 +252,9 @@ class CoSimulation:
         n = env.n_uav
         obs = np.zeros((n, env.obs_dim), np.float32)
         for a, o in self.obs.items():
-            obs[env._index[a]] = o
+            obs[env.agent_index[a]] = o
         action = np.asarray(self.policy.act(obs, env.entities()), np.float32).reshape(n, 3 + env.m)
-        vel, split = env.decode_actions({a: action[env._index[a]] for a in env.agents})
+        vel, split = env.decode_actions({a: action[env.agent_index[a]] for a in env.agents})
         self.link.send_actions(vel, split)
         self.fleet.poll()
         cmds = self.fleet.commands()
@@ -278,7 +278,7 @@ class CoSimulation:
 
         env = self.env
         tick = env.radio_tick
-        pds = env._pds
+        pds = env.pedestrians
         mask = pds.mask
         slots = np.nonzero(mask)[0]
         ids = self._pd_ids(pds.ids, mask, slots)
@@ -288,7 +288,7 @@ class CoSimulation:
         dev_map[n_gd + slots] = np.arange(n_gd, n_gd + len(slots))
         cm = tick.connected_mask
         link_dev = np.where(cm, dev_map[np.where(cm, tick.connected, 0)], -1)
-        index = env._index
+        index = env.agent_index
         r = np.zeros(env.n_uav)
         r_hat = np.zeros(env.n_uav)
         for a, v in rewards.items():

@@ -286,7 +286,7 @@ class UrbanEnv(ParallelEnv):
             raise ActionError("step() called on a finished episode: call reset() first")
         act = self._decode(actions)
         # velocity: per-axis scaling, then cap the horizontal speed
-        vxy, vz = self._vmax()
+        vxy, vz = self.velocity_limits()
         vel = clip_velocity(act[:, :3] * np.array([vxy, vxy, vz]), vxy, vz)
         vel[~self.alive] = 0.0
         # power split over the connected slots, strongest first (softmax, sum = epsilon)
@@ -302,7 +302,7 @@ class UrbanEnv(ParallelEnv):
         vel = np.asarray(vel_enu, float).reshape(self.n_uav, 3)
         if not np.isfinite(vel).all():
             raise ActionError("velocity setpoints must be finite")
-        vel = clip_velocity(vel, *self._vmax())
+        vel = clip_velocity(vel, *self.velocity_limits())
         vel[~self.alive] = 0.0
         s = np.where(self.radio_tick.connected_mask, np.nan_to_num(np.asarray(split, float)), 0.0)
         return self._advance(vel, s, self.current.scenario.episode.tick_s)
@@ -462,8 +462,6 @@ class UrbanEnv(ParallelEnv):
         """(v_xy, v_z) in m/s on the current map: the config's limits, else the UAV type's."""
         t = self.current.uav
         return (self.config.v_xy_mps or t.v_max_h, self.config.v_z_mps or t.v_max_z)
-
-    _vmax = velocity_limits
 
     def map_world(self, name: str | None = None) -> World:
         """The :class:`~cosim.world.world.World` of map ``name`` (default: the current one), loaded on demand."""

@@ -61,6 +61,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 def cmd_eval(args: argparse.Namespace) -> int:
     from cosim.envs.maps import resolve_maps
+    from cosim.envs.urban import env_config_dict, urban_config_from_dict
     from cosim.fmeac.evaluate import evaluate, plot_trajectories
     from cosim.fmeac.policy import Policy
     from cosim.fmeac.train import make_env
@@ -71,8 +72,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
     maps = resolve_maps(args.maps)
     if not maps:
         raise CosimError("--maps names no map")
-    env_ov = {k: v for k, v in policy.env_config.items() if k not in ("feature_dim", "keep_finished")}
-    env_ov.setdefault("destination_obs", "absolute")  # a checkpoint from before that field
+    trained = env_config_dict(urban_config_from_dict(policy.env_config))  # fills fields older checkpoints lack
+    env_ov = {k: v for k, v in trained.items() if k not in ("feature_dim", "keep_finished")}
     env = make_env(",".join(maps), policy.feature_dim, env_ov)
     try:
         if env.n_uav != policy.n_uav:

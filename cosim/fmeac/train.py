@@ -168,7 +168,9 @@ class Trainer:
         if env is not None and env.config.feature_dim != fm.dim:
             raise CosimError(f"the env has feature_dim {env.config.feature_dim}, the feature model {fm.dim}")
         if ck is not None:  # a run continues on the observation encoding it started with
-            was = ck.get("env_config", {}).get("destination_obs", "absolute")
+            from cosim.envs.urban import urban_config_from_dict
+
+            was = urban_config_from_dict(ck.get("env_config", {})).destination_obs
             if was != self.env.config.destination_obs:
                 raise CosimError(f"--resume: the run was trained with destination_obs = {was!r}, this env uses "
                                  f"{self.env.config.destination_obs!r} (pass it in the env overrides)",

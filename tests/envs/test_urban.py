@@ -72,7 +72,7 @@ def test_seeded_reset_and_actions_reproduce(env):
 
 def _towards(env, i):
     """The action that flies UAV i straight at its destination (capped by the limits)."""
-    vxy, vz = env._vmax()
+    vxy, vz = env.velocity_limits()
     d = env.dest[i] - env.pos[i]
     a = np.zeros(3 + env.m, np.float32)
     a[:3] = np.clip(d / np.array([vxy, vxy, vz]), -1, 1)
@@ -112,7 +112,7 @@ def test_flying_into_a_building_crashes(env):
     # UAV 1 starts at (190, 10, 40); the 35 m block covers x 130..170, y 120..180: fly there and descend
     target = np.array([150.0, 150.0, 30.0])
     for _ in range(100):
-        vxy, vz = env._vmax()
+        vxy, vz = env.velocity_limits()
         a = np.zeros(3 + env.m, np.float32)
         a[:3] = np.clip((target - env.pos[1]) / np.array([vxy, vxy, vz]), -1, 1)
         acts = {k: v for k, v in {"uav_0": np.zeros_like(a), "uav_1": a}.items() if k in env.agents}
