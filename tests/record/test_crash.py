@@ -46,9 +46,11 @@ def _read_ticks(proc: subprocess.Popen, *, until: int = 10**9, for_s: float = 1e
     return seen
 
 
-def _stop(proc: subprocess.Popen) -> None:
+def _stop(proc: subprocess.Popen) -> list[int]:
+    """SIGKILL the child; return the ticks it reported that were still unread in the pipe."""
     proc.kill()
-    proc.communicate(timeout=10)
+    rest, _ = proc.communicate(timeout=10)
+    return [int(line.split()[1]) for line in rest.splitlines() if line.startswith("tick ")]
 
 
 def _counts(path: Path) -> dict[str, int]:
@@ -63,7 +65,8 @@ def test_sigkill_while_streaming_loses_at_most_the_flush_interval(tmp_path):
     proc = _spawn(out, "stream", flush_s)
     seen = _read_ticks(proc, for_s=2.5)
     killed_at = time.monotonic()
-    _stop(proc)
+    unread = _stop(proc)
+    last_reported = max([seen[-1][0], *unread])  # the child runs ahead of our reading of its pipe
     assert proc.returncode == -signal.SIGKILL
     with pytest.raises(DataError, match="recover"):
         open_log(out)
@@ -75,7 +78,7 @@ def test_sigkill_while_streaming_loses_at_most_the_flush_interval(tmp_path):
     ticks = list(iter_ticks(rec))
     assert len(ticks) >= must + 1 >= 1
     assert [t.step for t in ticks] == list(range(len(ticks)))  # a prefix, no holes
-    assert len(ticks) <= seen[-1][0] + 2  # nothing invented
+    assert len(ticks) <= last_reported + 2  # nothing invented (step last_reported + 1 may be written, unprinted)
     counts = _counts(rec)
     for topic in rt.TICK_TOPICS:  # chunks close between ticks: no torn tick
         assert counts[topic] == len(ticks), topic
