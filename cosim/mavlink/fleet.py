@@ -241,17 +241,21 @@ class Fleet:
         pos = np.array(pos_enu, dtype=float).reshape(n, 3)  # copies: the state keeps its own
         vel = np.array(vel_enu, dtype=float).reshape(n, 3)
         bat = np.array(battery_frac, dtype=float).reshape(n)
-        if not (all_finite(pos) and all_finite(vel) and all_finite(bat) and math.isfinite(t_sim_s)
-                and t_sim_s >= 0):
-            raise ValueError("publish_state: non-finite state or negative time")
         extra = {}
         for name, arr in (("battery_voltage_v", battery_voltage_v), ("ground_z_m", ground_z_m),
                           ("heading_rad", heading_rad)):
             if arr is not None:
-                a = np.array(arr, dtype=float).reshape(n)
+                extra[name] = np.array(arr, dtype=float).reshape(n)
+        # one finite sum says every value is finite; else (or if a sum overflowed) look at each array
+        if not (math.isfinite(t_sim_s) and t_sim_s >= 0):
+            raise ValueError("publish_state: non-finite state or negative time")
+        if not math.isfinite(float(pos.sum()) + float(vel.sum()) + float(bat.sum())
+                             + sum(float(a.sum()) for a in extra.values())):
+            if not (all_finite(pos) and all_finite(vel) and all_finite(bat)):
+                raise ValueError("publish_state: non-finite state or negative time")
+            for name, a in extra.items():
                 if not all_finite(a):
                     raise ValueError(f"publish_state: non-finite {name}")
-                extra[name] = a
         if st.have_state and t_sim_s > st.t_sim:
             st.dt_last = float(t_sim_s) - st.t_sim
         st.t_sim = float(t_sim_s)
@@ -274,13 +278,13 @@ class Fleet:
     def commands(self) -> FleetCommands:
         """Per UAV: the velocity its mode asks for (ENU), who controls it, the latest power split."""
         vehicles = self.vehicles
-        vel = np.array([v.command_velocity() for v in vehicles], dtype=float).reshape(self.n, 3)
-        ctrl = tuple(v.control for v in vehicles)
-        split = (np.array([v.power_split for v in vehicles], dtype=float) if self.state.n_power
-                 else np.zeros((self.n, 0)))
         names = self._owner_names
-        owners = []
-        for v in vehicles:
+        vels, ctrl, armed, modes, owners = [], [], [], [], []
+        for v in vehicles:  # one pass over the vehicles
+            vels.append(v.command_velocity())
+            ctrl.append(v.control)
+            armed.append(v.armed)
+            modes.append(v.mode.px4_name)
             o = v.owner
             if o is None:
                 owners.append(None)
@@ -289,9 +293,11 @@ class Fleet:
                 if name is None:
                     name = names[o] = str(o)
                 owners.append(name)
-        return FleetCommands(
-            self.state.t_sim, vel, split, ctrl, np.array([c is Control.POLICY for c in ctrl]),
-            np.array([v.armed for v in vehicles]), tuple(v.mode.px4_name for v in vehicles), tuple(owners))
+        split = (np.array([v.power_split for v in vehicles], dtype=float) if self.state.n_power
+                 else np.zeros((self.n, 0)))
+        policy = Control.POLICY
+        return FleetCommands(self.state.t_sim, np.array(vels, dtype=float).reshape(self.n, 3), split, tuple(ctrl),
+                             np.array([c is policy for c in ctrl]), np.array(armed), tuple(modes), tuple(owners))
 
     @property
     def stats(self) -> dict[str, dict[str, int]]:
@@ -369,42 +375,42 @@ class Fleet:
         wall = None  # one clock reading for the poll's lean frames (the frame log's wall stamp)
         for data, addr in datagrams:
             stats.rx_datagrams += 1
-            f = lean(data)
-            if f is None:
+            lean_frames = lean(data)
+            if lean_frames is None:
                 for msg in tr.parser.parse(data, stats):
                     header = msg.get_header()
                     self._dispatch(tr, addr, header.srcSystem, header.srcComponent, msg.get_type(), msg,
                                    msg.get_msgbuf())
                 continue
-            sysid, compid, mname, m = f
-            if sysid in by_sysid:
-                stats.own_echo += 1
-                continue
-            stats.rx_frames += 1
-            if wall is None:
-                wall = self._clock()
-            if addr is not None:
-                tr.note_client(addr, wall)
-            target = m.target_system
-            if frames is not None:
-                if len(frames) == frames.maxlen:
-                    self.counters["frames_overflow"] += 1
-                frames.append(Frame(wall, "in", name, target if target in by_sysid else 0, data))
-            src = sources.get((sysid, compid))
-            if src is None:
-                src = sources[(sysid, compid)] = Source(name, sysid, compid)
-            tunnel = mname == _TUNNEL_NAME
-            if tunnel and m.payload_type != px4.TUNNEL_POWER_SPLIT:
-                continue
-            # PX4's target rule (``_targets``, no broadcast for these two): compid 1 or 0, a sysid of ours
-            v = by_sysid.get(target) if m.target_component in (0, px4.VEHICLE_COMPID) else None
-            if v is None:
-                stats.wrong_target += 1
-            elif tunnel:
-                if not v.handle_power_split(m.payload[:min(m.payload_length, len(m.payload))], src):
-                    self.counters["splits_rejected"] += 1
-            elif not v.handle_setpoint(m, src):
-                self.counters["setpoints_rejected"] += 1
+            for raw, (sysid, compid, mname, m) in lean_frames:
+                if sysid in by_sysid:
+                    stats.own_echo += 1
+                    continue
+                stats.rx_frames += 1
+                if wall is None:
+                    wall = self._clock()
+                if addr is not None:
+                    tr.note_client(addr, wall)
+                target = m.target_system
+                if frames is not None:
+                    if len(frames) == frames.maxlen:
+                        self.counters["frames_overflow"] += 1
+                    frames.append(Frame(wall, "in", name, target if target in by_sysid else 0, raw))
+                src = sources.get((sysid, compid))
+                if src is None:
+                    src = sources[(sysid, compid)] = Source(name, sysid, compid)
+                tunnel = mname == _TUNNEL_NAME
+                if tunnel and m.payload_type != px4.TUNNEL_POWER_SPLIT:
+                    continue
+                # PX4's target rule (``_targets``, no broadcast for these two): compid 1 or 0, a sysid of ours
+                v = by_sysid.get(target) if m.target_component in (0, px4.VEHICLE_COMPID) else None
+                if v is None:
+                    stats.wrong_target += 1
+                elif tunnel:
+                    if not v.handle_power_split(m.payload[:min(m.payload_length, len(m.payload))], src):
+                        self.counters["splits_rejected"] += 1
+                elif not v.handle_setpoint(m, src):
+                    self.counters["setpoints_rejected"] += 1
 
     def _dispatch(self, tr: Transport, addr: Address | None, sysid: int, compid: int, name: str, msg: Any,
                   raw: bytes | bytearray) -> None:

@@ -63,6 +63,7 @@ class PolicyLink:
         self.stats = LinkStats()
         self._acks: dict[tuple[int, int], int] = {}
         self.inbox: deque[Any] = deque(maxlen=10_000)  # non-ACK replies (PARAM_VALUE, telemetry if asked for)
+        self._packer: wire.PolicyTickPacker | None = None
 
     def _send(self, msg: Any) -> None:
         self._tr.to_fleet.append(msg.pack(self._enc))
@@ -86,7 +87,9 @@ class PolicyLink:
     def send_actions(self, vel_enu: np.ndarray, power_split: np.ndarray | None = None) -> None:
         """One tick's action: velocities (n, 3) ENU m/s and, if the fleet has m > 0, the split (n, m).
 
-        Values travel as float32 (MAVLink's type), so the env sees them rounded to float32.
+        Values travel as float32 (MAVLink's type), so the env sees them rounded to float32. With m <= 30 the
+        tick's frames (per UAV a setpoint, then its split) go as one datagram, as a companion computer batches
+        them over UDP; with m > 30 each frame is its own datagram.
         """
         fl = self._fleet
         n = fl.n
@@ -101,26 +104,31 @@ class PolicyLink:
                 raise ValueError(f"power_split must be a finite ({n}, {m}) array, got shape {split.shape}")
         t_ms = fl.state.time_boot_ms
         enc = self._enc
+        if split is None or m <= SPLIT_PER_FRAME:  # the tick's frames in one datagram, framed in one compiled pass
+            if self._packer is None:
+                self._packer = wire.PolicyTickPacker(fl.sysids, enc.srcSystem, enc.srcComponent, px4.VEHICLE_COMPID,
+                                                     mavlink2.MAV_FRAME_LOCAL_NED, px4.MASK_VELOCITY,
+                                                     px4.TUNNEL_POWER_SPLIT)
+            # ENU -> NED: north = y, east = x, down = -z
+            data, ends = self._packer.pack(t_ms, enc.seq, np.stack((vel[:, 1], vel[:, 0], -vel[:, 2]), axis=1),
+                                           split)
+            self._tr.to_fleet.append(data)
+            enc.seq = (enc.seq + len(ends)) & 0xFF
+            self.stats.tx_frames += len(ends)
+            return
         seq, src_sys, src_comp = enc.seq, enc.srcSystem, enc.srcComponent
         pack, setpoint_payload, tunnel_payload = wire.pack_v2, wire.setpoint_velocity_payload, wire.tunnel_payload
         sp_id, sp_crc = wire.SETPOINT.id, wire.SETPOINT.crc_extra
         tun_id, tun_crc = wire.TUNNEL.id, wire.TUNNEL.crc_extra
         compid, frame, mask = px4.VEHICLE_COMPID, mavlink2.MAV_FRAME_LOCAL_NED, px4.MASK_VELOCITY
         ptype = px4.TUNNEL_POWER_SPLIT
-        # one frame for the whole split (m <= 30): its header and the UAV's float32 row; else power_split_payloads
-        one = split is not None and m <= SPLIT_PER_FRAME
-        rows32 = split.astype("<f4").tobytes() if one else b""
-        head = _HEADER.pack(t_ms & 0xFFFFFFFF, 0, m) if one else b""
-        frames = []
+        frames = []  # m > 30: the split over several TUNNEL frames per UAV (power_split_payloads), one datagram each
         for i, (ve, vn, vu) in enumerate(vel.tolist()):  # ENU -> NED: north = y, east = x, down = -z
             sysid = fl.sysids[i]
             frames.append(pack(sp_id, sp_crc, setpoint_payload(t_ms, sysid, compid, frame, mask, vn, ve, -vu), seq,
                                src_sys, src_comp))
             seq += 1
-            if split is None:
-                continue
-            payloads = [head + rows32[4 * m * i:4 * m * (i + 1)]] if one else power_split_payloads(t_ms, split[i])
-            for payload in payloads:
+            for payload in power_split_payloads(t_ms, split[i]):
                 frames.append(pack(tun_id, tun_crc, tunnel_payload(sysid, compid, ptype, payload), seq, src_sys,
                                    src_comp))
                 seq += 1

@@ -18,7 +18,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from cosim.errors import CosimError
 from cosim.mavlink.signing import Signing, signing_timestamp_now
-from cosim.mavlink.wire import FastDecoder, LeanFrame, decode_lean
+from cosim.mavlink.wire import FastDecoder, LeanFrame, decode_lean_many
 
 Address = tuple[str, int]
 
@@ -74,10 +74,11 @@ class Parser:
         self._allowed = signing.allowed_ids if signing is not None else frozenset()
         self._streams: dict[tuple[int, int, int], int] = {}
 
-    def lean(self, data: bytes) -> LeanFrame | None:
-        """The per-tick setpoint or power split that is all of ``data``, as plain fields (``wire.decode_lean``), when
-        this link is unsigned; None for anything else, which goes through :meth:`parse`."""
-        return decode_lean(data) if self._signing is None else None
+    def lean(self, data: bytes) -> list[tuple[bytes, LeanFrame]] | None:
+        """The per-tick setpoints and power splits that are all of ``data``, each frame's bytes and plain fields
+        (``wire.decode_lean_many``), when this link is unsigned; None for anything else, which goes through
+        :meth:`parse`."""
+        return decode_lean_many(data) if self._signing is None else None
 
     def _reset(self) -> None:
         m = self._mav

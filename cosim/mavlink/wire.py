@@ -10,10 +10,13 @@ length and CRC checks; anything else (or anything odd) is left to pymavlink.
 
 from __future__ import annotations
 
+import math
 import operator
 import struct
 from typing import Any, NamedTuple
 
+import numba
+import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 _HEADER = struct.Struct("<BBBBBBBHB")  # magic, len, incompat, compat, seq, sysid, compid, msgid (low 16, high 8)
@@ -177,18 +180,211 @@ def decode_lean(data: bytes) -> LeanFrame | None:
         return None
     msgid = data[7] | (data[8] << 8) | (data[9] << 16)
     if msgid == _SETPOINT_ID:
-        crc_extra, size = _SETPOINT_CRC, _SETPOINT_SIZE
+        crc_extra = _SETPOINT_CRC
     elif msgid == _TUNNEL_ID:
-        crc_extra, size = _TUNNEL_CRC, _TUNNEL_SIZE
+        crc_extra = _TUNNEL_CRC
     else:
         return None
     if data[n - 2] | (data[n - 1] << 8) != crc16(data[1:n - 2], crc_extra):
         return None
+    return _fields(data)
+
+
+def _fields(data: bytes) -> LeanFrame:
+    """The fields of one checked SET_POSITION_TARGET_LOCAL_NED or TUNNEL frame (all of ``data``)."""
+    n = len(data)
     payload = data[10:n - 2]
-    if len(payload) < size:  # MAVLink 2 cut the trailing zeros
-        payload += bytes(size - len(payload))
-    if msgid == _SETPOINT_ID:
+    if data[7] == _SETPOINT_ID & 0xFF and data[8] == _SETPOINT_ID >> 8 and data[9] == 0:
+        if len(payload) < _SETPOINT_SIZE:  # MAVLink 2 cut the trailing zeros
+            payload += bytes(_SETPOINT_SIZE - len(payload))
         return LeanFrame(data[5], data[6], _SETPOINT_NAME, _make_setpoint(_unpack_setpoint(payload)))
+    if len(payload) < _TUNNEL_SIZE:
+        payload += bytes(_TUNNEL_SIZE - len(payload))
     ptype, target_system, target_component, plen = _unpack_tunnel_head(payload)
     array = payload[_TUNNEL_HEAD.size:_TUNNEL_SIZE]  # pymavlink too reads only the message's own size
     return LeanFrame(data[5], data[6], _TUNNEL_NAME, TunnelFields(ptype, target_system, target_component, plen, array))
+
+
+def decode_lean_many(data: bytes) -> list[tuple[bytes, LeanFrame]] | None:
+    """``decode_lean`` for a datagram of one or more such frames back to back (the policy link sends a tick's
+    frames in one): per frame its bytes and fields; None if any part of ``data`` is anything else."""
+    one = decode_lean(data)
+    if one is not None:
+        return [(data, one)]
+    ends = scan_frames(data)
+    if ends is None:
+        return None
+    out = []
+    start = 0
+    for end in ends:
+        frame = data[start:end]
+        out.append((frame, _fields(frame)))
+        start = end
+    return out
+
+# --- one tick of the policy link, compiled ----------------------------------------------------------------
+# The policy sends per UAV one SET_POSITION_TARGET_LOCAL_NED and (m > 0) one TUNNEL power split every tick:
+# ``pack_policy_tick`` frames them all in one pass (the bytes ``pack_v2`` gives, frame by frame) and
+# ``scan_frames`` checks a datagram of such frames at once (what ``decode_lean`` checks, per frame).
+
+_SETPOINT_LEN = _SETPOINT_SIZE  # 53: its last byte (coordinate_frame) is never 0 for a valid frame
+SPLIT_HEAD_LEN = 6  # the split's TUNNEL data: uint32 time_boot_ms, uint8 first, uint8 m, then float32 values
+
+
+@numba.njit(cache=True)
+def _crc_mcrf4xx(buf: np.ndarray, start: int, end: int, extra: int) -> int:
+    """CRC-16/MCRF4XX (MAVLink's X.25) of buf[start:end] followed by ``extra``."""
+    crc = 0xFFFF
+    for k in range(start, end + 1):
+        b = buf[k] if k < end else extra
+        tmp = (b ^ (crc & 0xFF)) & 0xFF
+        tmp = (tmp ^ (tmp << 4)) & 0xFF
+        crc = ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
+    return crc
+
+
+@numba.njit(cache=True)
+def _frame(out: np.ndarray, at: int, payload: np.ndarray, plen: int, msgid: int, crc_extra: int, seq: int,
+           sysid: int, compid: int) -> int:
+    """Write one unsigned MAVLink 2 frame of ``payload[:plen]`` (trailing zeros cut, one byte kept) at ``at``;
+    returns the end."""
+    n = plen
+    while n > 1 and payload[n - 1] == 0:
+        n -= 1
+    out[at] = 0xFD
+    out[at + 1] = n
+    out[at + 2] = 0
+    out[at + 3] = 0
+    out[at + 4] = seq & 0xFF
+    out[at + 5] = sysid
+    out[at + 6] = compid
+    out[at + 7] = msgid & 0xFF
+    out[at + 8] = (msgid >> 8) & 0xFF
+    out[at + 9] = (msgid >> 16) & 0xFF
+    for k in range(n):
+        out[at + 10 + k] = payload[k]
+    crc = _crc_mcrf4xx(out, at + 1, at + 10 + n, crc_extra)
+    out[at + 10 + n] = crc & 0xFF
+    out[at + 11 + n] = crc >> 8
+    return at + 12 + n
+
+
+@numba.njit(cache=True)
+def _pack_policy_tick(t_ms: int, seq: int, sysids: np.ndarray, vel_ned: np.ndarray, split: np.ndarray,
+                      c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    # c: src sysid, src compid, target compid, coordinate frame, type mask, TUNNEL payload type, SETPOINT id and
+    # CRC_EXTRA, TUNNEL id and CRC_EXTRA
+    n = sysids.shape[0]
+    m4 = split.shape[1]  # 4 bytes per value; 0: no split frames
+    per = 2 if m4 else 1
+    out = np.empty(n * per * 280, np.uint8)
+    ends = np.empty(n * per, np.int64)
+    sp = np.zeros(_SETPOINT_LEN, np.uint8)
+    tun = np.zeros(5 + TUNNEL_PAYLOAD_MAX, np.uint8)
+    at = 0
+    k = 0
+    for i in range(n):
+        # time_boot_ms, x y z (0), vx vy vz, afx afy afz yaw yaw_rate (0), type_mask, target sys/comp, frame
+        for b in range(4):
+            sp[b] = (t_ms >> (8 * b)) & 0xFF
+        for b in range(12):
+            sp[16 + b] = vel_ned[i, b]
+        sp[48] = c[4] & 0xFF
+        sp[49] = (c[4] >> 8) & 0xFF
+        sp[50] = sysids[i]
+        sp[51] = c[2]
+        sp[52] = c[3]
+        at = _frame(out, at, sp, _SETPOINT_LEN, c[6], c[7], seq, c[0], c[1])
+        ends[k] = at
+        k += 1
+        seq += 1
+        if m4 == 0:
+            continue
+        # TUNNEL: payload_type, target sys/comp, payload_length, then the split's data (zeros after it)
+        dlen = SPLIT_HEAD_LEN + m4
+        tun[0] = c[5] & 0xFF
+        tun[1] = (c[5] >> 8) & 0xFF
+        tun[2] = sysids[i]
+        tun[3] = c[2]
+        tun[4] = dlen
+        for b in range(4):
+            tun[5 + b] = (t_ms >> (8 * b)) & 0xFF
+        tun[9] = 0
+        tun[10] = m4 // 4
+        for b in range(m4):
+            tun[11 + b] = split[i, b]
+        at = _frame(out, at, tun, 5 + dlen, c[8], c[9], seq, c[0], c[1])
+        ends[k] = at
+        k += 1
+        seq += 1
+    return out[:at], ends
+
+
+def _finite(a: np.ndarray) -> bool:
+    return math.isfinite(float(a.sum())) or bool(np.isfinite(a).all())  # (a sum can overflow where no value is inf)
+
+
+class PolicyTickPacker:
+    """Frames one tick of the policy link (``pack``): per UAV i (``sysids[i]``) a velocity-only
+    SET_POSITION_TARGET_LOCAL_NED and, with a power split, a TUNNEL carrying it (``policy.power_split_payloads``'
+    layout, the whole split in one frame), sequence numbers counting up; byte for byte what ``pack_v2`` gives
+    frame by frame."""
+
+    def __init__(self, sysids: list[int], src_sys: int, src_comp: int, target_comp: int, coord_frame: int,
+                 type_mask: int, ptype: int):
+        self.sysids = np.asarray(sysids, np.uint8)
+        self._c = np.array([src_sys, src_comp, target_comp, coord_frame, type_mask, ptype, SETPOINT.id,
+                            int(SETPOINT.crc_extra), TUNNEL.id, int(TUNNEL.crc_extra)], np.int64)
+        self._no_split = np.zeros((len(sysids), 0), np.uint8)
+
+    def pack(self, t_ms: int, seq: int, vel_ned: np.ndarray, split: np.ndarray | None) -> tuple[bytes, list[int]]:
+        """``vel_ned`` (n, 3) and ``split`` (n, m <= 30, or None / m = 0: no TUNNEL), both made float32 here ->
+        (the frames back to back, each frame's end offset)."""
+        n = len(self.sysids)
+        v32 = np.ascontiguousarray(vel_ned, dtype="<f4")
+        s32 = None if split is None else np.ascontiguousarray(split, dtype="<f4")
+        if not _finite(v32) or (s32 is not None and not _finite(s32)):
+            raise ValueError("PolicyTickPacker: a value is not a finite float32 (MAVLink's type)")
+        v = v32.view(np.uint8).reshape(n, 12)
+        s8 = self._no_split if s32 is None else s32.view(np.uint8).reshape(n, -1)
+        if s8.shape[1] > 4 * 30:
+            raise ValueError("PolicyTickPacker: at most 30 power split values per UAV")
+        buf, ends = _pack_policy_tick(int(t_ms) & 0xFFFFFFFF, int(seq), self.sysids, v, s8, self._c)
+        return buf.tobytes(), ends.tolist()
+
+
+@numba.njit(cache=True)
+def _scan_frames(buf: np.ndarray, sp_id: int, sp_crc: int, tun_id: int, tun_crc: int) -> np.ndarray:
+    n = buf.shape[0]
+    rows = np.empty((n // 12 + 1, 2), np.int64)  # (end, msgid) per frame
+    k = 0
+    at = 0
+    while at < n:
+        if n - at < 12 or buf[at] != 0xFD or buf[at + 2] != 0:
+            return rows[:0]
+        mlen = buf[at + 1]
+        end = at + 12 + mlen
+        if end > n:
+            return rows[:0]
+        msgid = buf[at + 7] | (buf[at + 8] << 8) | (buf[at + 9] << 16)
+        if msgid == sp_id:
+            extra = sp_crc
+        elif msgid == tun_id:
+            extra = tun_crc
+        else:
+            return rows[:0]
+        if (buf[end - 2] | (buf[end - 1] << 8)) != _crc_mcrf4xx(buf, at + 1, end - 2, extra):
+            return rows[:0]
+        rows[k, 0] = end
+        rows[k, 1] = msgid
+        k += 1
+        at = end
+    return rows[:k]
+
+
+def scan_frames(data: bytes) -> list[int] | None:
+    """The end offsets of the frames of a datagram of two or more unsigned MAVLink 2 SET_POSITION_TARGET_LOCAL_NED
+    / TUNNEL frames back to back, each passing ``decode_lean``'s checks; None if any byte of ``data`` is anything
+    else (the caller hands the datagram to the full parser, which counts what is wrong)."""
+    rows = _scan_frames(np.frombuffer(data, np.uint8), _SETPOINT_ID, _SETPOINT_CRC, _TUNNEL_ID, _TUNNEL_CRC)
+    return rows[:, 0].tolist() if len(rows) >= 2 else None

@@ -243,6 +243,36 @@ def pack_tick(tk: TickRecord) -> tuple[tuple, list[Any]]:
     return (tk.t_s, tk.step, tk.uav_mode.tolist(), layout), bufs
 
 
+#: the canonical dtype of each array field (``TickRecord.canonical``), and which hold points (k, 3)
+_CANON = tuple((name, np.dtype(np.int64) if name in ("pd_ids", "serving_antenna", "link_dev") else
+                np.dtype(bool) if name == "link_mask" else np.dtype(np.float64), name in ("pd_xyz", "gd_xyz"))
+               for name in _ARRAY_FIELDS)
+
+
+def pack_trusted_tick(tk: TickRecord) -> tuple[float, tuple, list[Any]]:
+    """``pack_tick(tk.canonical())`` in one pass, without the intermediate record: (t_s, meta, buffers)."""
+    layout = []
+    bufs: list[Any] = []
+    asc = np.ascontiguousarray
+    for name, dtype, points in _CANON:
+        a = getattr(tk, name)
+        if a.__class__ is not np.ndarray or a.dtype != dtype or not a.flags.c_contiguous:
+            a = asc(a, dtype=dtype)
+        if a.size == 0 and (points or name == "pd_ids"):  # canonical's empty shapes: (0, 3) and (0,)
+            a = asc(np.reshape(a, (-1, 3) if points else -1), dtype=dtype)
+        elif name == "action" and a.ndim == 1:
+            a = a.reshape(-1, 1)
+        nbytes = a.nbytes
+        layout.append((a.dtype.str, a.shape))
+        if nbytes:
+            bufs.append(a)
+            if nbytes % 8:
+                bufs.append(_PAD[8 - nbytes % 8])
+    t_s = float(tk.t_s)
+    modes = [str(m) for m in np.asarray(tk.uav_mode).reshape(-1).tolist()]
+    return t_s, (t_s, int(tk.step), modes, layout), bufs
+
+
 def unpack_tick(meta: tuple, raw: bytes) -> TickRecord:
     """The tick :func:`pack_tick` packed, from its meta and the concatenated buffers (the arrays are read-only
     views of ``raw``)."""
@@ -258,4 +288,4 @@ def unpack_tick(meta: tuple, raw: bytes) -> TickRecord:
 
 
 __all__ = ["COMPRESSION", "FileSink", "LIBRARY", "LOG_LEVELS", "channel_specs", "ns_of", "pack_tick",
-           "schema_plan", "unpack_tick"]
+           "pack_trusted_tick", "schema_plan", "unpack_tick"]

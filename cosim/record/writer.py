@@ -32,7 +32,16 @@ import cosim
 from cosim.errors import CosimError
 from cosim.record import proc
 from cosim.record import types as rt
-from cosim.record.sink import COMPRESSION, LIBRARY, LOG_LEVELS, FileSink, channel_specs, ns_of, pack_tick
+from cosim.record.sink import (
+    COMPRESSION,
+    LIBRARY,
+    LOG_LEVELS,
+    FileSink,
+    channel_specs,
+    ns_of,
+    pack_tick,
+    pack_trusted_tick,
+)
 from cosim.record.types import StaticScene, TickRecord
 from cosim.world.geo import GeoFrame
 
@@ -265,22 +274,29 @@ class Recorder:
         ``trusted``: the caller guarantees shapes, row counts and indices (the co-simulation loop, which builds the
         tick from the env's arrays): only the dtypes are made canonical (``TickRecord.canonical``) and the time
         order checked; the file is the same."""
-        tk = tick.canonical() if trusted else tick.normalized()
-        ns = ns_of(tk.t_s)
+        packed = None
+        if trusted and self._sink is None:  # to the writer process: canonical dtypes and packing in one pass
+            t_s, *packed = pack_trusted_tick(tick)
+            tk = None
+        else:
+            tk = tick.canonical() if trusted else tick.normalized()
+            t_s = tk.t_s
+        ns = ns_of(t_s)
         main = self._enter()
         try:
             with self._lock:
                 self._check_open()
-                k = tk.serving_antenna
-                if not trusted and k.size and (k.min() < -1 or k.max() >= self._n_antennas):
-                    raise ValueError(f"serving_antenna: expected -1 or an antenna index below "
-                                     f"{self._n_antennas} (site-major), got {k.tolist()}")
+                if not trusted:
+                    k = tk.serving_antenna
+                    if k.size and (k.min() < -1 or k.max() >= self._n_antennas):
+                        raise ValueError(f"serving_antenna: expected -1 or an antenna index below "
+                                         f"{self._n_antennas} (site-major), got {k.tolist()}")
                 if ns <= self._last_ns:
-                    raise ValueError(f"tick time {tk.t_s!r} s does not increase (last {self._last_ns / 1e9!r} s)")
+                    raise ValueError(f"tick time {t_s!r} s does not increase (last {self._last_ns / 1e9!r} s)")
                 if self._sink is not None:
                     self._sink.tick(tk, ns)
                 else:
-                    meta, buffers = pack_tick(tk)
+                    meta, buffers = packed if packed is not None else pack_tick(tk)
                     self._pending.append(("tick", ns, meta))
                     self._handoff(buffers)
                 self._ticks += 1

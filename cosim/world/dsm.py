@@ -15,6 +15,7 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
+import numba
 import numpy as np
 
 from cosim.errors import DataError
@@ -75,8 +76,14 @@ class DSM:
             iy, ix, inside = self.cell_index(x, y)
             return np.where(inside, grid[iy, ix], outside)
         ny, nx = self.shape
-        fx = np.floor((np.asarray(x, float) - self.x0_m) / self.res_m)
-        fy = np.floor((np.asarray(y, float) - self.y0_m) / self.res_m)
+        x = np.asarray(x, float)
+        y = np.asarray(y, float)
+        if x.ndim == 1 and x.shape == y.shape and grid.flags.c_contiguous and grid.dtype == np.float64:
+            out = np.empty(x.shape)
+            if _nearest_clipped(grid, x, y, self.x0_m, self.y0_m, self.res_m, out):  # (the few points of a tick)
+                return out
+        fx = np.floor((x - self.x0_m) / self.res_m)
+        fy = np.floor((y - self.y0_m) / self.res_m)
         return grid[np.minimum(np.maximum(fy, 0), ny - 1).astype(np.intp),
                     np.minimum(np.maximum(fx, 0), nx - 1).astype(np.intp)]
 
@@ -491,3 +498,18 @@ def load_dsm(file: str | Path, frame, bounds_m: tuple[float, float, float, float
     alt0 = float(getattr(frame, "alt0_m", 0.0))
     return DSM((surface - alt0).astype(np.float32), (ground - alt0).astype(np.float32),
                float(x_min), float(y_min), float(resolution_m))
+
+
+@numba.njit(cache=True)
+def _nearest_clipped(grid: np.ndarray, x: np.ndarray, y: np.ndarray, x0: float, y0: float, res: float,
+                     out: np.ndarray) -> bool:
+    """``DSM._at(grid, x, y, outside=None)`` compiled (the same floor, clip and index); False, with ``out``
+    unfinished, if a coordinate is not finite (left to numpy)."""
+    ny, nx = grid.shape
+    for i in range(x.shape[0]):
+        fx = np.floor((x[i] - x0) / res)
+        fy = np.floor((y[i] - y0) / res)
+        if not (math.isfinite(fx) and math.isfinite(fy)):
+            return False
+        out[i] = grid[int(min(max(fy, 0.0), ny - 1)), int(min(max(fx, 0.0), nx - 1))]
+    return True

@@ -234,3 +234,38 @@ def test_in_process_tick_is_fast() -> None:
             f.drain_frames()
         per_tick = (time.perf_counter() - t0) / 300
         assert per_tick < 0.004, per_tick
+
+
+def test_a_tick_in_one_datagram_acts_as_its_frames_one_by_one() -> None:
+    """The policy's batched datagram and the same frames sent one per datagram leave the fleet in the same
+    state with the same counters; a corrupted frame in a batch sends the whole datagram to the full parser,
+    which drops that frame (bad CRC) and applies the others."""
+    from cosim.mavlink import wire
+
+    def run(split_frames: bool, corrupt: int | None = None):
+        f, link = start(n_power=4)
+        rng = np.random.default_rng(5)
+        for _ in range(5):
+            f.publish_state(f.t_sim_s + 1.0, f.state.home + [0, 0, 10], np.zeros((3, 3)), np.ones(3))
+            link.send_actions(rng.normal(size=(3, 3)), rng.dirichlet(np.ones(4), size=3))
+            q = link._tr.to_fleet
+            data = q.pop()
+            assert not q
+            frames = [fr for fr, _ in wire.decode_lean_many(data)]
+            if corrupt is not None:
+                bad = bytearray(frames[corrupt])
+                bad[-1] ^= 0xFF
+                frames[corrupt] = bytes(bad)
+                data = b"".join(frames)
+            q.extend(frames if split_frames else [data])
+            f.poll()
+        st = {k: v for k, v in f.stats["policy"].items() if k != "rx_datagrams"}
+        c = f.commands()
+        out = (tuple(v.snapshot() for v in f.vehicles), c.vel_enu.tobytes(), c.power_split.tobytes(), st,
+               [(fr.sysid, fr.data) for fr in f.drain_frames() if fr.direction == "in"])
+        f.close()
+        return out
+
+    assert run(False) == run(True)
+    batched, single = run(False, corrupt=3), run(True, corrupt=3)
+    assert batched == single and batched[3]["bad_crc"] == 5

@@ -64,3 +64,44 @@ def test_fast_decoder_leaves_other_frames_to_pymavlink() -> None:
     flagged = bytearray(sp)
     flagged[2] = 0x02  # an unknown incompat flag: for the parser to count as malformed
     assert wire.decode_lean(bytes(flagged)) is None
+
+
+def test_policy_tick_packer_gives_pack_v2s_frames_and_scan_finds_them() -> None:
+    import numpy as np
+
+    from cosim.mavlink.policy import power_split_payloads
+
+    rng = np.random.default_rng(3)
+    for trial in range(200):
+        n, m = int(rng.integers(1, 6)), int(rng.integers(0, 31))
+        vel = rng.normal(size=(n, 3)) * 10
+        if trial % 5 == 0:
+            vel[0] = [0.0, -0.0, 0.0]
+        split = rng.random((n, m)) if m else None
+        if split is not None and trial % 3 == 0:
+            split[:, -1] = 0.0  # trailing zero bytes: MAVLink 2 cuts them
+        sysids = [int(s) for s in rng.choice(np.arange(1, 200), n, replace=False)]
+        seq, t_ms = int(rng.integers(0, 256)), int(rng.integers(0, 2**32))
+        packer = wire.PolicyTickPacker(sysids, 190, 191, 1, 1, 3527, 0xC051)
+        data, ends = packer.pack(t_ms, seq, vel, split)
+        ref = []
+        for i, sysid in enumerate(sysids):
+            ref.append(wire.pack_v2(84, 143, wire.setpoint_velocity_payload(t_ms, sysid, 1, 1, 3527, *vel[i].tolist()),
+                                    seq + len(ref), 190, 191))
+            for p in ([] if split is None else power_split_payloads(t_ms, split[i])):
+                ref.append(wire.pack_v2(385, 147, wire.tunnel_payload(sysid, 1, 0xC051, p), seq + len(ref), 190, 191))
+        assert data == b"".join(ref)
+        assert ends == np.cumsum([len(r) for r in ref]).tolist()
+        if len(ref) >= 2:
+            assert wire.scan_frames(data) == ends
+            got = wire.decode_lean_many(data)
+            assert [raw for raw, _ in got] == ref
+            assert [f for _, f in got] == [wire.decode_lean(r) for r in ref]
+            bad = bytearray(data)
+            bad[int(rng.integers(0, len(bad)))] ^= 0x10
+            assert wire.scan_frames(bytes(bad)) is None and wire.decode_lean_many(bytes(bad)) is None
+            assert wire.scan_frames(data[:-1]) is None and wire.scan_frames(data + b"\0") is None
+    hb = mavlink2.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(mavlink2.MAVLink(None, 255, 190))
+    assert wire.scan_frames(ref[0] + hb) is None  # another message type: the full parser's
+    with __import__("pytest").raises(ValueError, match="float32"), np.errstate(over="ignore"):
+        wire.PolicyTickPacker([1], 190, 191, 1, 1, 3527, 0xC051).pack(0, 0, np.array([[1e39, 0, 0]]), None)

@@ -10,7 +10,7 @@ import pytest
 
 from cosim.record import Recorder, RecorderClosedError
 from cosim.record.reader import LogReader, iter_ticks, open_log, recover
-from cosim.record.sink import pack_tick, unpack_tick
+from cosim.record.sink import pack_tick, pack_trusted_tick, unpack_tick
 from cosim.record.synthetic import synthetic_scene, synthetic_ticks
 from cosim.record.writer import RecorderError
 
@@ -38,6 +38,32 @@ def test_pack_tick_round_trips_exactly():
     assert len(raw) % 8 == 0
     back = unpack_tick(meta, raw)
     assert back.equals(n) and back.link_mask.dtype == bool and back.uav_mode.tolist() == n.uav_mode.tolist()
+
+
+def test_trusted_packing_is_canonical_then_pack():
+    """``pack_trusted_tick`` (the loop's ticks) packs what ``pack_tick(tk.canonical())`` packs, from raw dtypes:
+    float32 actions, int32 ids, a 1-D action, Python lists, empty pedestrian arrays, read-only arrays."""
+    import dataclasses
+
+    import numpy as np
+
+    scene = synthetic_scene()
+    ticks = list(synthetic_ticks(3, scene)) + list(synthetic_ticks(2, scene, n_pd=0))
+    ids = np.arange(len(ticks[0].pd_ids), dtype=np.int32)
+    ids.flags.writeable = False
+    variants = [
+        dataclasses.replace(ticks[0], action=np.asarray(ticks[0].action, np.float32), pd_ids=ids),
+        dataclasses.replace(ticks[1], action=np.asarray(ticks[1].action)[:, 0].copy(), r=list(ticks[1].r)),
+        dataclasses.replace(ticks[2], uav_pos=np.asfortranarray(np.asarray(ticks[2].uav_pos)),
+                            uav_mode=np.array([str(m) for m in ticks[2].uav_mode])),
+        dataclasses.replace(ticks[3], pd_xyz=np.zeros(0), pd_ids=np.zeros(0)),
+        ticks[4],
+    ]
+    for tk in variants:
+        t_s, meta, bufs = pack_trusted_tick(tk)
+        ref_meta, ref_bufs = pack_tick(tk.canonical())
+        assert t_s == tk.t_s and meta == ref_meta
+        assert b"".join(bytes(b) for b in bufs) == b"".join(bytes(b) for b in ref_bufs)
 
 
 def test_a_failure_in_the_writer_is_reported(tmp_path):

@@ -250,3 +250,20 @@ def test_dsm_not_covering_the_area(tmp_path):
     (tmp_path / "s.asc").write_text("ncols 2\nnrows 2\nxllcorner 0\nyllcorner 0\ncellsize 10\n1 2 3 4\n")
     with pytest.raises(DataError, match=r"s\.asc.*covers only 1\.0% of the scenario area"):
         load_dsm(tmp_path / "s.asc", FRAME, (0, 0, 200, 200), 1.0, crs="local")
+
+
+def test_compiled_nearest_cell_lookup_matches_numpy():
+    """``ground_at``/``surface_at(outside=None)`` (compiled for 1-D float arrays) = the numpy floor/clip/index."""
+    rng = np.random.default_rng(4)
+    g = rng.random((30, 40)) * 50
+    d = DSM(surface_m=g + 5, ground_m=g, x0_m=-13.7, y0_m=22.1, res_m=1.5)
+    ny, nx = g.shape
+    for _ in range(200):
+        x, y = rng.uniform(-100, 120, 7), rng.uniform(-50, 100, 7)
+        x[0], y[1] = d.x0_m + 3 * d.res_m, d.y0_m  # on cell edges
+        fx, fy = np.floor((x - d.x0_m) / d.res_m), np.floor((y - d.y0_m) / d.res_m)
+        iy = np.minimum(np.maximum(fy, 0), ny - 1).astype(np.intp)
+        ix = np.minimum(np.maximum(fx, 0), nx - 1).astype(np.intp)
+        assert np.array_equal(d.ground_at(x, y, outside=None), g[iy, ix])
+        assert np.array_equal(d.surface_at(x, y, outside=None), g[iy, ix] + 5)
+    assert d.ground_at(np.array([2.0]), np.array([30.0]), outside=None).shape == (1,)
