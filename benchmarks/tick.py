@@ -31,7 +31,7 @@ from env_step import build  # noqa: E402
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--ticks", type=int, default=600, help="timed ticks per variant (default 600)")
-    ap.add_argument("--block", type=int, default=25)
+    ap.add_argument("--block", type=int, default=25, help="bare SUMO steps timed after each episode pair")
     ap.add_argument("--writer", choices=("process", "inline"), default="process",
                     help="MCAP writer: a writer process (default) or inline in the tick")
     args = ap.parse_args()
@@ -46,19 +46,23 @@ def main() -> None:
         env = on.env
         t_full, t_bare, t_off = [], [], []
         pc = time.perf_counter
-        seed = 1
+        seed, episodes = 0, 0
         size = ticks = 0
-        while len(t_full) < args.ticks:
-            for _ in range(args.block):  # MAVLink + MCAP on
-                if not env.agents:
-                    break
+        while len(t_full) < args.ticks or len(t_off) < args.ticks:
+            # one episode with MAVLink + MCAP on, then the same episode (same seed) with both off, so that the two
+            # see the same mix of early and late ticks (an episode of the direct policy is ~30 ticks; blocks of
+            # ticks taken in turn would give one variant the early ticks and the other the late ones)
+            if episodes:
+                on.new_episode(seed, Path(tmp) / f"bench-{seed}.mcap")  # (untimed)
+            while env.agents:
                 t = pc()
                 on.step()
                 t_full.append(pc() - t)
-            for _ in range(args.block):  # both off: the policy acts on the env directly
-                if not env.agents:
-                    break
-                n = env.n_uav
+            size += on.recorder.path.stat().st_size
+            ticks += on.tick
+            on.new_episode(seed)  # the recorder closed (untimed); the policy acts on the env directly
+            n = env.n_uav
+            while env.agents:
                 obs = np.zeros((n, env.obs_dim), np.float32)
                 t = pc()
                 for a, o in on.obs.items():
@@ -66,21 +70,15 @@ def main() -> None:
                 act = on.policy.act(obs, env.entities())
                 on.obs, *_ = env.step({a: act[env.agent_index[a]] for a in env.agents})
                 t_off.append(pc() - t)
-            for _ in range(args.block):
+            for _ in range(args.block):  # the bare SUMO step, on the SUMO state the episode left
                 t = pc()
                 libsumo.simulationStep()
                 t_bare.append(pc() - t)
-            if not env.agents:  # a new episode (untimed), recorded to its own log
-                size += on.recorder.path.stat().st_size
-                ticks += on.tick
-                on.new_episode(seed, Path(tmp) / f"bench-{seed}.mcap")
-                seed += 1
-        on.recorder.close()
-        size += on.recorder.path.stat().st_size
-        ticks += on.tick
+            seed += 1
+            episodes += 1
         on.close()
     full, off, bare = (np.median(x) * 1e3 for x in (t_full, t_off, t_bare))
-    print(f"machine: {platform.machine()}, python {platform.python_version()}, 1 thread; {len(t_full)} ticks each; "
+    print(f"machine: {platform.machine()}, python {platform.python_version()}, 1 thread; >= {args.ticks} ticks each; "
           f"MCAP writer: {args.writer}")
     print(f"full tick (MAVLink + MCAP on)   median {full:.3f} ms  mean {np.mean(t_full) * 1e3:.3f} ms "
           f"-> {1e3 / full:.0f} ticks/s")
@@ -90,6 +88,8 @@ def main() -> None:
     print(f"full / bare SUMO                {full / bare:.1f}x  (target <= 20x)")
     print(f"MAVLink + MCAP overhead         {100 * (full / off - 1):+.1f} %  (target <= +30 %)")
     print(f"MCAP size                       {size / 1e6:.2f} MB for {ticks} ticks")
+    print(f"episodes                        {episodes} (seeds 0..{episodes - 1}), each run on and off; "
+          f"{len(t_full)} / {len(t_off)} / {len(t_bare)} ticks timed")
 
 
 if __name__ == "__main__":
