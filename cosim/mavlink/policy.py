@@ -17,7 +17,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from cosim.mavlink import px4, wire
 from cosim.mavlink.px4 import Mode
-from cosim.mavlink.transport import InProcTransport, LinkStats, Parser
+from cosim.mavlink.transport import MAX_FRAMES_PER_DATAGRAM, InProcTransport, LinkStats, Parser
 from cosim.mavlink.vehicle import Source, all_finite
 
 if TYPE_CHECKING:
@@ -112,7 +112,13 @@ class PolicyLink:
             # ENU -> NED: north = y, east = x, down = -z
             data, ends = self._packer.pack(t_ms, enc.seq, np.stack((vel[:, 1], vel[:, 0], -vel[:, 2]), axis=1),
                                            split)
-            self._tr.to_fleet.append(data)
+            if len(ends) <= MAX_FRAMES_PER_DATAGRAM:
+                self._tr.to_fleet.append(data)
+            else:  # a large fleet: datagrams of at most MAX_FRAMES_PER_DATAGRAM frames, as the parser takes them
+                cuts = [0, *ends[MAX_FRAMES_PER_DATAGRAM - 1::MAX_FRAMES_PER_DATAGRAM]]
+                if cuts[-1] != ends[-1]:
+                    cuts.append(ends[-1])
+                self._tr.to_fleet.extend(data[a:b] for a, b in zip(cuts[:-1], cuts[1:], strict=True))
             enc.seq = (enc.seq + len(ends)) & 0xFF
             self.stats.tx_frames += len(ends)
             return

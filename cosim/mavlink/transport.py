@@ -78,7 +78,10 @@ class Parser:
         """The per-tick setpoints and power splits that are all of ``data``, each frame's bytes and plain fields
         (``wire.decode_lean_many``), when this link is unsigned; None for anything else, which goes through
         :meth:`parse`."""
-        return decode_lean_many(data) if self._signing is None else None
+        if self._signing is not None:
+            return None
+        frames = decode_lean_many(data)
+        return frames if frames is not None and len(frames) <= MAX_FRAMES_PER_DATAGRAM else None
 
     def _reset(self) -> None:
         m = self._mav

@@ -269,3 +269,27 @@ def test_a_tick_in_one_datagram_acts_as_its_frames_one_by_one() -> None:
     assert run(False) == run(True)
     batched, single = run(False, corrupt=3), run(True, corrupt=3)
     assert batched == single and batched[3]["bad_crc"] == 5
+
+
+def test_a_large_fleet_gets_datagrams_the_parser_takes() -> None:
+    """40 UAVs with a split: 80 frames a tick, sent as datagrams of at most 64 frames; every UAV gets its
+    setpoint and split, nothing counted as overflow."""
+    from cosim.mavlink.transport import MAX_FRAMES_PER_DATAGRAM
+
+    n = 40
+    home = np.column_stack([np.arange(n) * 10.0, np.zeros(n), np.zeros(n)])
+    f = make_fleet(n, clock=Clock(), n_power=3, home=home)
+    link = f.policy_link()
+    with f:
+        f.publish_state(0.0, home, np.zeros((n, 3)), np.ones(n))
+        assert link.engage().all()
+        f.publish_state(1.0, home + [0, 0, 10], np.zeros((n, 3)), np.ones(n))
+        vel = np.random.default_rng(2).normal(size=(n, 3))
+        split = np.full((n, 3), 0.25)
+        link.send_actions(vel, split)
+        sizes = [len(__import__("cosim.mavlink.wire", fromlist=["x"]).decode_lean_many(d)) for d in link._tr.to_fleet]
+        assert sizes == [MAX_FRAMES_PER_DATAGRAM, 2 * n - MAX_FRAMES_PER_DATAGRAM]
+        f.poll()
+        c = f.commands()
+        assert np.array_equal(c.vel_enu, f32(vel)) and np.array_equal(c.power_split, split)
+        assert f.stats["policy"]["overflow"] == 0 and f.stats["policy"]["rx_frames"] >= 2 * n
