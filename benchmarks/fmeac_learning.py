@@ -65,7 +65,8 @@ def _job(algo: str, seed: int, steps: int, workdir: str, eval_maps: str, eval_ep
     ck = torch.load(final, weights_only=False)
     entry = {"algo": algo, "seed": seed, "steps": ck["counters"]["step"], "episodes": ck["counters"]["episode"],
              "train_wall_s": ck["counters"]["wall_s"], "eval_maps": list(maps), "summary": res["summary"],
-             "eval": rows, "overrides": overrides, "wall_s_this_call": round(train_s, 1)}
+             "eval": rows, "overrides": overrides, "gamma": ck["config"]["gamma"],
+             "wall_s_this_call": round(train_s, 1)}
     _write_entry(Path(results), entry)
     return f"{algo} s{seed}: reward {res['summary']['reward']:.1f} ({time.time() - t0:.0f} s)"
 

@@ -37,6 +37,12 @@ EPISODE_FIELDS = ["episode", "step", "map", "length", "reward", "reward_secondar
                   "success_rate", "collisions", "sps", "wall_s"]
 
 
+#: the discount for the urban task, unless ``algo_overrides`` sets one. The paper gives none; with SB3's 0.99 every
+#: algorithm's critic came to overvalue hovering short of the destination and training success collapsed after
+#: 5k env steps; 0.95 keeps it (docs/COLLAPSE.md). The EAC core's own default stays 0.99 (Gymnasium tasks).
+URBAN_GAMMA = 0.95
+
+
 @dataclass
 class TrainConfig:
     """One training run."""
@@ -56,7 +62,7 @@ class TrainConfig:
     plot: bool = True
 
     def algo_config(self) -> EACConfig:
-        ov = dict(self.algo_overrides)
+        ov = {"gamma": URBAN_GAMMA, **self.algo_overrides}
         cfg = preset(self.algo, **ov)
         if cfg.features.kind == "pan" and not cfg.features.pan_weights:
             cfg.features.pan_weights = self.pan_weights

@@ -166,3 +166,14 @@ def test_cli_train_eval_smoke(tiny, tmp_path, capsys):
         with pytest.raises(SystemExit) as e:
             p.parse_args([verb, "--help"])
         assert e.value.code == 0
+
+
+def test_urban_training_discounts_with_gamma_095_unless_told():
+    """The urban task's default discount (docs/COLLAPSE.md); ``--set gamma=...`` still wins; the core keeps 0.99."""
+    from cosim.fmeac.eac import EACConfig, preset
+    from cosim.fmeac.train import URBAN_GAMMA
+
+    assert URBAN_GAMMA == 0.95
+    assert TrainConfig(algo="sac").algo_config().gamma == 0.95
+    assert TrainConfig(algo="pan-eac", algo_overrides={"gamma": 0.99}).algo_config().gamma == 0.99
+    assert EACConfig().gamma == 0.99 and preset("sac").gamma == 0.99
