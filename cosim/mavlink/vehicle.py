@@ -29,6 +29,7 @@ LANDED_EPS_M = 0.15  # height above ground below which the vehicle counts as lan
 POS_GAIN = 1.0  # 1/s, P gain of hold / position setpoints / takeoff approach
 MAX_SETPOINT_SOURCES = 8
 STALE_SETPOINT_S = 5.0
+_COM_OF_LOSS_T = px4.PARAM_INDEX["COM_OF_LOSS_T"]
 _SPLIT_HEAD = struct.Struct("<IBB")  # the power split's TUNNEL payload: time_boot_ms, first index, total m
 
 R = mavlink2  # short alias for MAV_RESULT_* etc.
@@ -344,13 +345,14 @@ class Vehicle:
 
     def update(self) -> None:
         """Per poll, after inbound traffic: offboard loss, takeoff / landing completion, RTL phases."""
-        stale = [s for s, sp in self.setpoints.items()
-                 if s != self.owner and not self._fresh(sp, STALE_SETPOINT_S)]
-        for s in stale:
-            del self.setpoints[s]
+        setpoints, owner = self.setpoints, self.owner
+        if len(setpoints) > 1 or (setpoints and owner not in setpoints):  # (only the owner's: nothing to expire)
+            stale = [s for s, sp in setpoints.items() if s != owner and not self._fresh(sp, STALE_SETPOINT_S)]
+            for s in stale:
+                del setpoints[s]
         if self.mode is Mode.OFFBOARD:
-            sp = self.setpoints.get(self.owner) if self.owner is not None else None
-            if sp is None or not self._fresh(sp, self.param("COM_OF_LOSS_T")):
+            sp = setpoints.get(owner) if owner is not None else None
+            if sp is None or not self._fresh(sp, self.params[_COM_OF_LOSS_T]):
                 self._set_mode(Mode.HOLD)
                 self._event(mavlink2.MAV_SEVERITY_WARNING, "Offboard setpoints lost: holding")
         if not self.armed or not self.state.have_state:
