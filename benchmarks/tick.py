@@ -4,7 +4,10 @@ Paper scale (4 UAVs, 50 GDs, 50 PDs held, 10 sites x 3 sectors, 800 m x 800 m at
 builder, as in benchmarks/env_step.py), the direct baseline policy. In one run: the full tick with
 MAVLink (in-process policy link + the two UDP endpoints on loopback) and MCAP recording on; the same
 loop with both off (policy -> env.step); and the bare ``libsumo.simulationStep`` on the same SUMO state.
-Targets: full tick <= 20x the bare SUMO step; MAVLink + MCAP add at most 30 % to the tick.
+Each episode runs with MAVLink + MCAP on, then again (same seed) with both off, so both see the same ticks.
+Timings drift +-10 % between runs on a shared VM: run it several times (``benchmarks/tick_calls.py`` counts
+the Python calls per tick, which do not drift). Targets: full tick <= 20x the bare SUMO step; MAVLink + MCAP
+add at most 30 % to the tick.
 
 Run: ``python benchmarks/tick.py [--ticks N]``.
 """
