@@ -50,11 +50,13 @@ POLL_S = 0.01
 NICE = int(os.environ.get("COSIM_RECORD_NICE", "10"))
 
 
-def send(fd: int, obj: Any, buffers: Sequence[Any] = ()) -> None:
+def send(fd: int, obj: Any, buffers: Sequence[Any] = (), raw_len: int | None = None) -> None:
     """One message: the lengths, ``obj`` pickled, then ``buffers`` (bytes-like, C-contiguous) as they are, in one
-    ``writev`` when the pipe takes it all (blocking until it does)."""
+    ``writev`` when the pipe takes it all (blocking until it does). ``raw_len``: the buffers' total length, if
+    the caller knows it."""
     data = pickle.dumps(obj, protocol=5)
-    raw = sum(b.nbytes if isinstance(b, np.ndarray | memoryview) else len(b) for b in buffers)
+    raw = (raw_len if raw_len is not None
+           else sum(b.nbytes if isinstance(b, np.ndarray | memoryview) else len(b) for b in buffers))
     parts = [_HEAD.pack(len(data), raw), data, *buffers]  # writev takes the arrays' buffers as they are
     done = os.writev(fd, parts)
     total = _HEAD.size + len(data) + raw

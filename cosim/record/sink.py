@@ -11,6 +11,7 @@ nothing the recorder has checked already (shapes, time order, antenna indices).
 
 from __future__ import annotations
 
+import operator
 import os
 import struct
 from collections.abc import Callable, Iterable, Mapping
@@ -244,33 +245,40 @@ def pack_tick(tk: TickRecord) -> tuple[tuple, list[Any]]:
 
 
 #: the canonical dtype of each array field (``TickRecord.canonical``), and which hold points (k, 3)
-_CANON = tuple((name, np.dtype(np.int64) if name in ("pd_ids", "serving_antenna", "link_dev") else
-                np.dtype(bool) if name == "link_mask" else np.dtype(np.float64), name in ("pd_xyz", "gd_xyz"))
-               for name in _ARRAY_FIELDS)
+_CANON = tuple((name, dt, dt.str, name in ("pd_xyz", "gd_xyz"), name in ("pd_xyz", "gd_xyz", "pd_ids"))
+               for name in _ARRAY_FIELDS
+               for dt in (np.dtype(np.int64) if name in ("pd_ids", "serving_antenna", "link_dev") else
+                          np.dtype(bool) if name == "link_mask" else np.dtype(np.float64),))
 
 
-def pack_trusted_tick(tk: TickRecord) -> tuple[float, tuple, list[Any]]:
-    """``pack_tick(tk.canonical())`` in one pass, without the intermediate record: (t_s, meta, buffers)."""
+_GET_ARRAYS = operator.attrgetter(*_ARRAY_FIELDS)
+
+
+def pack_trusted_tick(tk: TickRecord) -> tuple[float, tuple, list[Any], int]:
+    """``pack_tick(tk.canonical())`` in one pass, without the intermediate record: (t_s, meta, buffers, their
+    total length in bytes)."""
     layout = []
     bufs: list[Any] = []
+    total = 0
     asc = np.ascontiguousarray
-    for name, dtype, points in _CANON:
-        a = getattr(tk, name)
+    for a, (name, dtype, dtype_str, points, may_be_empty) in zip(_GET_ARRAYS(tk), _CANON, strict=True):
         if a.__class__ is not np.ndarray or a.dtype != dtype or not a.flags.c_contiguous:
             a = asc(a, dtype=dtype)
-        if a.size == 0 and (points or name == "pd_ids"):  # canonical's empty shapes: (0, 3) and (0,)
+        if may_be_empty and a.size == 0:  # canonical's empty shapes: (0, 3) and (0,)
             a = asc(np.reshape(a, (-1, 3) if points else -1), dtype=dtype)
         elif name == "action" and a.ndim == 1:
             a = a.reshape(-1, 1)
         nbytes = a.nbytes
-        layout.append((a.dtype.str, a.shape))
+        layout.append((dtype_str, a.shape))
         if nbytes:
             bufs.append(a)
-            if nbytes % 8:
-                bufs.append(_PAD[8 - nbytes % 8])
+            pad = -nbytes % 8
+            if pad:
+                bufs.append(_PAD[pad])
+            total += nbytes + pad
     t_s = float(tk.t_s)
     modes = [str(m) for m in np.asarray(tk.uav_mode).reshape(-1).tolist()]
-    return t_s, (t_s, int(tk.step), modes, layout), bufs
+    return t_s, (t_s, int(tk.step), modes, layout), bufs, total
 
 
 def unpack_tick(meta: tuple, raw: bytes) -> TickRecord:

@@ -125,11 +125,11 @@ class _WriterProcess:
                 ev.set()
             self._closed.set()
 
-    def send(self, ops: list[tuple], buffers: Sequence[Any] = ()) -> None:
+    def send(self, ops: list[tuple], buffers: Sequence[Any] = (), raw_len: int | None = None) -> None:
         try:
             if self._out is None:
                 raise BrokenPipeError
-            proc.send(self._out, ops, buffers)
+            proc.send(self._out, ops, buffers, raw_len)
         except BrokenPipeError:  # the writer is gone
             self._reader.join(timeout=5)
             raise RecorderError(self.error or "the MCAP writer process is gone") from None
@@ -263,10 +263,10 @@ class Recorder:
         if self._proc is not None and self._proc.error is not None:
             raise RecorderError(f"{self.path}: the MCAP writer failed:\n{self._proc.error}")
 
-    def _handoff(self, buffers: Sequence[Any] = ()) -> None:
+    def _handoff(self, buffers: Sequence[Any] = (), raw_len: int | None = None) -> None:
         """Send the pending operations to the writer process (lock held)."""
         ops, self._pending = self._pending, []
-        self._proc.send(ops, buffers)  # type: ignore[union-attr]
+        self._proc.send(ops, buffers, raw_len)  # type: ignore[union-attr]
 
     def write_tick(self, tick: TickRecord, *, trusted: bool = False) -> None:
         """Record one tick (times must strictly increase). Raises ValueError on bad shapes.
@@ -276,7 +276,8 @@ class Recorder:
         order checked; the file is the same."""
         packed = None
         if trusted and self._sink is None:  # to the writer process: canonical dtypes and packing in one pass
-            t_s, *packed = pack_trusted_tick(tick)
+            t_s, meta_, buffers_, raw_len = pack_trusted_tick(tick)
+            packed = (meta_, buffers_)
             tk = None
         else:
             tk = tick.canonical() if trusted else tick.normalized()
@@ -296,9 +297,13 @@ class Recorder:
                 if self._sink is not None:
                     self._sink.tick(tk, ns)
                 else:
-                    meta, buffers = packed if packed is not None else pack_tick(tk)
+                    if packed is not None:
+                        meta, buffers = packed
+                    else:
+                        meta, buffers = pack_tick(tk)
+                        raw_len = None
                     self._pending.append(("tick", ns, meta))
-                    self._handoff(buffers)
+                    self._handoff(buffers, raw_len)
                 self._ticks += 1
                 self._last_ns = ns
                 self._dirty = True

@@ -60,10 +60,11 @@ def test_trusted_packing_is_canonical_then_pack():
         ticks[4],
     ]
     for tk in variants:
-        t_s, meta, bufs = pack_trusted_tick(tk)
+        t_s, meta, bufs, raw_len = pack_trusted_tick(tk)
         ref_meta, ref_bufs = pack_tick(tk.canonical())
         assert t_s == tk.t_s and meta == ref_meta
-        assert b"".join(bytes(b) for b in bufs) == b"".join(bytes(b) for b in ref_bufs)
+        raw = b"".join(bytes(b) for b in bufs)
+        assert raw == b"".join(bytes(b) for b in ref_bufs) and raw_len == len(raw)
 
 
 def test_a_failure_in_the_writer_is_reported(tmp_path):
