@@ -357,7 +357,7 @@ class Vehicle:
                 self._event(mavlink2.MAV_SEVERITY_WARNING, "Offboard setpoints lost: holding")
         if not self.armed or not self.state.have_state:
             return
-        z = float(self.pos[2])
+        z = float(self.state.pos[self.index, 2])
         if self.mode is Mode.TAKEOFF and z >= self.takeoff_z - 0.1:
             tz = self.takeoff_z
             self._set_mode(Mode.HOLD)

@@ -166,7 +166,7 @@ _SETPOINT_ID, _SETPOINT_CRC, _SETPOINT_SIZE = SETPOINT.id, int(SETPOINT.crc_extr
 _TUNNEL_ID, _TUNNEL_CRC = TUNNEL.id, int(TUNNEL.crc_extra)
 _TUNNEL_SIZE = _TUNNEL_HEAD.size + TUNNEL_PAYLOAD_MAX
 _SETPOINT_NAME, _TUNNEL_NAME = SETPOINT.msgname, TUNNEL.msgname
-_make_setpoint = SetpointFields._make
+_tuple_new = tuple.__new__
 _unpack_setpoint = _SETPOINT_PAYLOAD.unpack_from
 _unpack_tunnel_head = _TUNNEL_HEAD.unpack_from
 
@@ -197,12 +197,14 @@ def _fields(data: bytes) -> LeanFrame:
     if data[7] == _SETPOINT_ID & 0xFF and data[8] == _SETPOINT_ID >> 8 and data[9] == 0:
         if len(payload) < _SETPOINT_SIZE:  # MAVLink 2 cut the trailing zeros
             payload += bytes(_SETPOINT_SIZE - len(payload))
-        return LeanFrame(data[5], data[6], _SETPOINT_NAME, _make_setpoint(_unpack_setpoint(payload)))
+        # (tuple.__new__ builds the same NamedTuples as their constructors, without a Python-level call each)
+        return _tuple_new(LeanFrame, (data[5], data[6], _SETPOINT_NAME,
+                                      _tuple_new(SetpointFields, _unpack_setpoint(payload))))
     if len(payload) < _TUNNEL_SIZE:
         payload += bytes(_TUNNEL_SIZE - len(payload))
-    ptype, target_system, target_component, plen = _unpack_tunnel_head(payload)
-    array = payload[_TUNNEL_HEAD.size:_TUNNEL_SIZE]  # pymavlink too reads only the message's own size
-    return LeanFrame(data[5], data[6], _TUNNEL_NAME, TunnelFields(ptype, target_system, target_component, plen, array))
+    # pymavlink too reads only the message's own size of the array
+    fields = _tuple_new(TunnelFields, (*_unpack_tunnel_head(payload), payload[_TUNNEL_HEAD.size:_TUNNEL_SIZE]))
+    return _tuple_new(LeanFrame, (data[5], data[6], _TUNNEL_NAME, fields))
 
 
 def decode_lean_many(data: bytes) -> list[tuple[bytes, LeanFrame]] | None:
