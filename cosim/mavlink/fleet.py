@@ -249,8 +249,9 @@ class Fleet:
         # one finite sum says every value is finite; else (or if a sum overflowed) look at each array
         if not (math.isfinite(t_sim_s) and t_sim_s >= 0):
             raise ValueError("publish_state: non-finite state or negative time")
-        if not math.isfinite(float(pos.sum()) + float(vel.sum()) + float(bat.sum())
-                             + sum(float(a.sum()) for a in extra.values())):
+        add = np.add.reduce
+        if not math.isfinite(float(add(pos, None)) + float(add(vel, None)) + float(add(bat, None))
+                             + sum(float(add(a, None)) for a in extra.values())):
             if not (all_finite(pos) and all_finite(vel) and all_finite(bat)):
                 raise ValueError("publish_state: non-finite state or negative time")
             for name, a in extra.items():

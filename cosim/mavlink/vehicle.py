@@ -179,9 +179,12 @@ class FleetState:
         return int(self.t_sim * 1000.0) & 0xFFFFFFFF
 
 
+_add_reduce = np.add.reduce  # ndarray.sum without its Python-level wrapper
+
+
 def all_finite(a: np.ndarray) -> bool:
     """No NaN or inf in ``a`` (a finite sum says so at once; an overflowing one is checked element by element)."""
-    return math.isfinite(float(a.sum())) or bool(np.isfinite(a).all())
+    return math.isfinite(float(_add_reduce(a, None))) or bool(np.isfinite(a).all())
 
 
 def default_voltage(frac: np.ndarray) -> np.ndarray:

@@ -323,7 +323,8 @@ def _pack_policy_tick(t_ms: int, seq: int, sysids: np.ndarray, vel_ned: np.ndarr
 
 
 def _finite(a: np.ndarray) -> bool:
-    return math.isfinite(float(a.sum())) or bool(np.isfinite(a).all())  # (a sum can overflow where no value is inf)
+    # (a sum can overflow where no value is inf); np.add.reduce: ndarray.sum without its Python-level wrapper
+    return math.isfinite(float(np.add.reduce(a, None))) or bool(np.isfinite(a).all())
 
 
 class PolicyTickPacker:
