@@ -1,7 +1,8 @@
 """Python function calls per co-simulation tick (cProfile's counts: deterministic, unlike the timings of
 ``benchmarks/tick.py`` on a shared VM): the full tick, the tick with MAVLink and MCAP off, and each part of
 the MAVLink + MCAP path. Inside the tick a call costs far more than its isolated time (the env's step leaves
-the caches cold; docs/MAVLINK.md, Cost), so this count is the figure to drive down.
+the caches cold; docs/MAVLINK.md, Cost); a deterministic figure to watch beside the drifting timings (it
+is not the whole cost: cutting it by 27 % did not move tick.py's figures beyond their drift).
 
 Paper scale, the direct policy, as in ``benchmarks/tick.py``. Run: ``python benchmarks/tick_calls.py``.
 """
