@@ -34,7 +34,8 @@ from cosim.mavlink.policy import POLICY_COMPID, POLICY_SYSID, POLICY_TRANSPORT, 
 from cosim.mavlink.px4 import Mode
 from cosim.mavlink.signing import Signing, signing_timestamp_now
 from cosim.mavlink.transport import Address, Endpoint, InProcTransport, Transport, UdpTransport
-from cosim.mavlink.vehicle import ACCEPTED, DENIED, Command, Control, FleetState, Source, Vehicle, all_finite
+from cosim.mavlink.vehicle import ACCEPTED, DENIED, Command, Control, FleetState, Source, Vehicle
+from cosim.mavlink.wire import all_finite
 from cosim.world.geo import GeoFrame
 
 MAVFTP_NAK = 129
@@ -246,9 +247,9 @@ class Fleet:
                           ("heading_rad", heading_rad)):
             if arr is not None:
                 extra[name] = np.array(arr, dtype=float).reshape(n)
-        # one finite sum says every value is finite; else (or if a sum overflowed) look at each array
         if not (math.isfinite(t_sim_s) and t_sim_s >= 0):
             raise ValueError("publish_state: non-finite state or negative time")
+        # one finite sum over all arrays says every value is finite; else (or if a sum overflowed) look at each
         add = np.add.reduce
         if not math.isfinite(float(add(pos, None)) + float(add(vel, None)) + float(add(bat, None))
                              + sum(float(add(a, None)) for a in extra.values())):

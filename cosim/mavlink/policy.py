@@ -18,7 +18,8 @@ from pymavlink.dialects.v20 import common as mavlink2
 from cosim.mavlink import px4, wire
 from cosim.mavlink.px4 import Mode
 from cosim.mavlink.transport import MAX_FRAMES_PER_DATAGRAM, InProcTransport, LinkStats, Parser
-from cosim.mavlink.vehicle import Source, all_finite
+from cosim.mavlink.vehicle import Source
+from cosim.mavlink.wire import all_finite
 
 if TYPE_CHECKING:
     from cosim.mavlink.fleet import Fleet

@@ -179,14 +179,6 @@ class FleetState:
         return int(self.t_sim * 1000.0) & 0xFFFFFFFF
 
 
-_add_reduce = np.add.reduce  # ndarray.sum without its Python-level wrapper
-
-
-def all_finite(a: np.ndarray) -> bool:
-    """No NaN or inf in ``a`` (a finite sum says so at once; an overflowing one is checked element by element)."""
-    return math.isfinite(float(_add_reduce(a, None))) or bool(np.isfinite(a).all())
-
-
 def default_voltage(frac: np.ndarray) -> np.ndarray:
     """A 4S LiPo: 3.5 V per cell empty .. 4.2 V full."""
     return 4.0 * (3.5 + 0.7 * np.clip(frac, 0.0, 1.0))

@@ -30,6 +30,14 @@ _TUNNEL_HEAD = struct.Struct("<HBBB")  # payload_type, target_system, target_com
 TUNNEL_PAYLOAD_MAX = 128
 
 
+_add_reduce = np.add.reduce  # ndarray.sum without its Python-level wrapper
+
+
+def all_finite(a: np.ndarray) -> bool:
+    """No NaN or inf in ``a`` (a finite sum says so at once; an overflowing one is checked element by element)."""
+    return math.isfinite(float(_add_reduce(a, None))) or bool(np.isfinite(a).all())
+
+
 def crc16(buf: bytes, crc_extra: int) -> int:
     """MAVLink's checksum (CRC-16/MCRF4XX) over ``buf`` (the frame from its length byte) and CRC_EXTRA."""
     data = buf + bytes((crc_extra,))
@@ -226,7 +234,7 @@ def decode_lean_many(data: bytes) -> list[tuple[bytes, LeanFrame]] | None:
 
 # --- one tick of the policy link, compiled ----------------------------------------------------------------
 # The policy sends per UAV one SET_POSITION_TARGET_LOCAL_NED and (m > 0) one TUNNEL power split every tick:
-# ``pack_policy_tick`` frames them all in one pass (the bytes ``pack_v2`` gives, frame by frame) and
+# ``PolicyTickPacker`` frames them all in one pass (the bytes ``pack_v2`` gives, frame by frame) and
 # ``scan_frames`` checks a datagram of such frames at once (what ``decode_lean`` checks, per frame).
 
 _SETPOINT_LEN = _SETPOINT_SIZE  # 53: its last byte (coordinate_frame) is never 0 for a valid frame
@@ -322,11 +330,6 @@ def _pack_policy_tick(t_ms: int, seq: int, sysids: np.ndarray, vel_ned: np.ndarr
     return out[:at], ends
 
 
-def _finite(a: np.ndarray) -> bool:
-    # (a sum can overflow where no value is inf); np.add.reduce: ndarray.sum without its Python-level wrapper
-    return math.isfinite(float(np.add.reduce(a, None))) or bool(np.isfinite(a).all())
-
-
 class PolicyTickPacker:
     """Frames one tick of the policy link (``pack``): per UAV i (``sysids[i]``) a velocity-only
     SET_POSITION_TARGET_LOCAL_NED and, with a power split, a TUNNEL carrying it (``policy.power_split_payloads``'
@@ -346,7 +349,7 @@ class PolicyTickPacker:
         n = len(self.sysids)
         v32 = np.ascontiguousarray(vel_ned, dtype="<f4")
         s32 = None if split is None else np.ascontiguousarray(split, dtype="<f4")
-        if not _finite(v32) or (s32 is not None and not _finite(s32)):
+        if not all_finite(v32) or (s32 is not None and not all_finite(s32)):
             raise ValueError("PolicyTickPacker: a value is not a finite float32 (MAVLink's type)")
         v = v32.view(np.uint8).reshape(n, 12)
         s8 = self._no_split if s32 is None else s32.view(np.uint8).reshape(n, -1)
@@ -359,35 +362,33 @@ class PolicyTickPacker:
 @numba.njit(cache=True)
 def _scan_frames(buf: np.ndarray, sp_id: int, sp_crc: int, tun_id: int, tun_crc: int) -> np.ndarray:
     n = buf.shape[0]
-    rows = np.empty((n // 12 + 1, 2), np.int64)  # (end, msgid) per frame
+    ends = np.empty(n // 12 + 1, np.int64)
     k = 0
     at = 0
     while at < n:
         if n - at < 12 or buf[at] != 0xFD or buf[at + 2] != 0:
-            return rows[:0]
-        mlen = buf[at + 1]
-        end = at + 12 + mlen
+            return ends[:0]
+        end = at + 12 + buf[at + 1]
         if end > n:
-            return rows[:0]
+            return ends[:0]
         msgid = buf[at + 7] | (buf[at + 8] << 8) | (buf[at + 9] << 16)
         if msgid == sp_id:
             extra = sp_crc
         elif msgid == tun_id:
             extra = tun_crc
         else:
-            return rows[:0]
+            return ends[:0]
         if (buf[end - 2] | (buf[end - 1] << 8)) != _crc_mcrf4xx(buf, at + 1, end - 2, extra):
-            return rows[:0]
-        rows[k, 0] = end
-        rows[k, 1] = msgid
+            return ends[:0]
+        ends[k] = end
         k += 1
         at = end
-    return rows[:k]
+    return ends[:k]
 
 
 def scan_frames(data: bytes) -> list[int] | None:
     """The end offsets of the frames of a datagram of two or more unsigned MAVLink 2 SET_POSITION_TARGET_LOCAL_NED
     / TUNNEL frames back to back, each passing ``decode_lean``'s checks; None if any byte of ``data`` is anything
     else (the caller hands the datagram to the full parser, which counts what is wrong)."""
-    rows = _scan_frames(np.frombuffer(data, np.uint8), _SETPOINT_ID, _SETPOINT_CRC, _TUNNEL_ID, _TUNNEL_CRC)
-    return rows[:, 0].tolist() if len(rows) >= 2 else None
+    ends = _scan_frames(np.frombuffer(data, np.uint8), _SETPOINT_ID, _SETPOINT_CRC, _TUNNEL_ID, _TUNNEL_CRC)
+    return ends.tolist() if len(ends) >= 2 else None

@@ -231,20 +231,14 @@ _PAD = tuple(bytes(k) for k in range(8))
 
 def pack_tick(tk: TickRecord) -> tuple[tuple, list[Any]]:
     """A normalized tick as (meta, buffers): meta = (t_s, step, modes, [(dtype, shape)]) to pickle, and the arrays
-    themselves, each padded to 8 bytes, to send as they are (no copy) after it."""
-    layout = []
-    bufs: list[Any] = []
-    for name in _ARRAY_FIELDS:
-        a = getattr(tk, name)
-        layout.append((a.dtype.str, a.shape))
-        if a.nbytes:  # (an empty array has no bytes, and no view to cast)
-            bufs.append(a)
-        if a.nbytes % 8:
-            bufs.append(_PAD[8 - a.nbytes % 8])
-    return (tk.t_s, tk.step, tk.uav_mode.tolist(), layout), bufs
+    themselves, each padded to 8 bytes, to send as they are (no copy) after it (``pack_trusted_tick``'s, which
+    converts nothing in a normalized tick)."""
+    _, meta, bufs, _ = pack_trusted_tick(tk)
+    return meta, bufs
 
 
-#: the canonical dtype of each array field (``TickRecord.canonical``), and which hold points (k, 3)
+#: per array field: its name, canonical dtype (``TickRecord.canonical``) and that dtype's ``str``, whether it holds
+#: points (k, 3), whether it may be empty (the pedestrian fields)
 _CANON = tuple((name, dt, dt.str, name in ("pd_xyz", "gd_xyz"), name in ("pd_xyz", "gd_xyz", "pd_ids"))
                for name in _ARRAY_FIELDS
                for dt in (np.dtype(np.int64) if name in ("pd_ids", "serving_antenna", "link_dev") else

@@ -39,7 +39,6 @@ from cosim.record.sink import (
     FileSink,
     channel_specs,
     ns_of,
-    pack_tick,
     pack_trusted_tick,
 )
 from cosim.record.types import StaticScene, TickRecord
@@ -274,11 +273,9 @@ class Recorder:
         ``trusted``: the caller guarantees shapes, row counts and indices (the co-simulation loop, which builds the
         tick from the env's arrays): only the dtypes are made canonical (``TickRecord.canonical``) and the time
         order checked; the file is the same."""
-        packed = None
         if trusted and self._sink is None:  # to the writer process: canonical dtypes and packing in one pass
-            t_s, meta_, buffers_, raw_len = pack_trusted_tick(tick)
-            packed = (meta_, buffers_)
             tk = None
+            t_s, meta, buffers, raw_len = pack_trusted_tick(tick)
         else:
             tk = tick.canonical() if trusted else tick.normalized()
             t_s = tk.t_s
@@ -297,11 +294,8 @@ class Recorder:
                 if self._sink is not None:
                     self._sink.tick(tk, ns)
                 else:
-                    if packed is not None:
-                        meta, buffers = packed
-                    else:
-                        meta, buffers = pack_tick(tk)
-                        raw_len = None
+                    if tk is not None:  # a checked (untrusted) tick
+                        _, meta, buffers, raw_len = pack_trusted_tick(tk)
                     self._pending.append(("tick", ns, meta))
                     self._handoff(buffers, raw_len)
                 self._ticks += 1

@@ -78,8 +78,8 @@ class DSM:
         ny, nx = self.shape
         x = np.asarray(x, float)
         y = np.asarray(y, float)
-        if x.ndim == 1 and x.shape == y.shape and grid.flags.c_contiguous and grid.dtype == np.float64:
-            out = np.empty(x.shape)
+        if x.ndim == 1 and x.shape == y.shape and grid.flags.c_contiguous and grid.dtype in (np.float32, np.float64):
+            out = np.empty(x.shape, grid.dtype)  # (the grid's dtype, as indexing it gives)
             if _nearest_clipped(grid, x, y, self.x0_m, self.y0_m, self.res_m, out):  # (the few points of a tick)
                 return out
         fx = np.floor((x - self.x0_m) / self.res_m)

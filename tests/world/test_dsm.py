@@ -253,10 +253,16 @@ def test_dsm_not_covering_the_area(tmp_path):
 
 
 def test_compiled_nearest_cell_lookup_matches_numpy():
-    """``ground_at``/``surface_at(outside=None)`` (compiled for 1-D float arrays) = the numpy floor/clip/index."""
+    """``ground_at``/``surface_at(outside=None)`` (compiled for 1-D float arrays) = the numpy floor/clip/index, on
+    float64 grids and on the float32 grids ``load_dsm`` makes (same values, same dtype)."""
     rng = np.random.default_rng(4)
-    g = rng.random((30, 40)) * 50
-    d = DSM(surface_m=g + 5, ground_m=g, x0_m=-13.7, y0_m=22.1, res_m=1.5)
+    for dtype in (np.float64, np.float32):
+        g = (rng.random((30, 40)) * 50).astype(dtype)
+        d = DSM(surface_m=g + dtype(5), ground_m=g, x0_m=-13.7, y0_m=22.1, res_m=1.5)
+        _check_nearest(d, g, rng)
+
+
+def _check_nearest(d, g, rng):
     ny, nx = g.shape
     for _ in range(200):
         x, y = rng.uniform(-100, 120, 7), rng.uniform(-50, 100, 7)
@@ -264,6 +270,7 @@ def test_compiled_nearest_cell_lookup_matches_numpy():
         fx, fy = np.floor((x - d.x0_m) / d.res_m), np.floor((y - d.y0_m) / d.res_m)
         iy = np.minimum(np.maximum(fy, 0), ny - 1).astype(np.intp)
         ix = np.minimum(np.maximum(fx, 0), nx - 1).astype(np.intp)
-        assert np.array_equal(d.ground_at(x, y, outside=None), g[iy, ix])
-        assert np.array_equal(d.surface_at(x, y, outside=None), g[iy, ix] + 5)
+        got = d.ground_at(x, y, outside=None)
+        assert got.dtype == g.dtype and np.array_equal(got, g[iy, ix])
+        assert np.array_equal(d.surface_at(x, y, outside=None), d.surface_m[iy, ix])
     assert d.ground_at(np.array([2.0]), np.array([30.0]), outside=None).shape == (1,)
