@@ -35,7 +35,8 @@ from cosim.mavlink.px4 import Mode
 from cosim.mavlink.signing import Signing, signing_timestamp_now
 from cosim.mavlink.transport import Address, Endpoint, InProcTransport, Transport, UdpTransport
 from cosim.mavlink.vehicle import ACCEPTED, DENIED, Command, Control, FleetState, Source, Vehicle
-from cosim.mavlink.wire import all_finite
+from cosim.mavlink.wire import LEAN_IGNORED, LEAN_SPLIT, LEAN_VELOCITY, all_finite
+from cosim.mavlink.wire import lean_fields as _lean_fields
 from cosim.world.geo import GeoFrame
 
 MAVFTP_NAK = 129
@@ -364,27 +365,32 @@ class Fleet:
         self._feed(self._transports[transport], [(bytes(data), addr)])
 
     def _feed(self, tr: Transport, datagrams: list[tuple[bytes, Address | None]]) -> None:
-        """One link's datagrams of a poll, in order. The per-tick setpoints and power splits (``Parser.lean``: plain
-        fields, no pymavlink object) are handled here in one pass, with the link's counters, the frame log and the
-        senders looked up once: the same checks and counters as ``_dispatch`` and its handlers, in the same order.
-        Everything else goes through the full parser and ``_dispatch``."""
+        """One link's datagrams of a poll, in order. The per-tick setpoints and power splits (``Parser.lean_batch``:
+        a datagram of them checked and decoded in one compiled pass, no pymavlink object) are handled here, with the
+        link's counters, the frame log and the senders looked up once: the same checks and counters as ``_dispatch``
+        and its handlers, in the same order. Everything else goes through the full parser and ``_dispatch``."""
         stats = tr.stats
-        lean = tr.parser.lean
+        lean = tr.parser.lean_batch
         by_sysid = self._by_sysid
         frames = self._frames
         name = tr.name
+        n_power = self.state.n_power
         sources: dict[tuple[int, int], Source] = {}
         wall = None  # one clock reading for the poll's lean frames (the frame log's wall stamp)
         for data, addr in datagrams:
             stats.rx_datagrams += 1
-            lean_frames = lean(data)
-            if lean_frames is None:
+            batch = lean(data, n_power)
+            if batch is None:
                 for msg in tr.parser.parse(data, stats):
                     header = msg.get_header()
                     self._dispatch(tr, addr, header.srcSystem, header.srcComponent, msg.get_type(), msg,
                                    msg.get_msgbuf())
                 continue
-            for raw, (sysid, compid, mname, m) in lean_frames:
+            rows, values = batch
+            start = 0
+            for k, (end, sysid, compid, target, target_comp, code) in enumerate(rows):
+                raw = data[start:end] if start or end != len(data) else data
+                start = end
                 if sysid in by_sysid:
                     stats.own_echo += 1
                     continue
@@ -393,7 +399,6 @@ class Fleet:
                     wall = self._clock()
                 if addr is not None:
                     tr.note_client(addr, wall)
-                target = m.target_system
                 if frames is not None:
                     if len(frames) == frames.maxlen:
                         self.counters["frames_overflow"] += 1
@@ -401,18 +406,24 @@ class Fleet:
                 src = sources.get((sysid, compid))
                 if src is None:
                     src = sources[(sysid, compid)] = Source(name, sysid, compid)
-                tunnel = mname == _TUNNEL_NAME
-                if tunnel and m.payload_type != px4.TUNNEL_POWER_SPLIT:
+                if code == LEAN_IGNORED:  # a TUNNEL of another payload type
                     continue
                 # PX4's target rule (``_targets``, no broadcast for these two): compid 1 or 0, a sysid of ours
-                v = by_sysid.get(target) if m.target_component in (0, px4.VEHICLE_COMPID) else None
+                v = by_sysid.get(target) if target_comp in (0, px4.VEHICLE_COMPID) else None
                 if v is None:
                     stats.wrong_target += 1
-                elif tunnel:
-                    if not v.handle_power_split(m.payload[:min(m.payload_length, len(m.payload))], src):
+                elif code == LEAN_VELOCITY:
+                    v.set_velocity_setpoint(values[k, :3], src)
+                elif code == LEAN_SPLIT:
+                    if not v.set_power_split(values[k, :n_power], src):
                         self.counters["splits_rejected"] += 1
-                elif not v.handle_setpoint(m, src):
-                    self.counters["setpoints_rejected"] += 1
+                else:  # anything else: the general handlers decide (and refuse what they refuse)
+                    _, _, mname, m = _lean_fields(raw)
+                    if mname == _TUNNEL_NAME:
+                        if not v.handle_power_split(m.payload[:min(m.payload_length, len(m.payload))], src):
+                            self.counters["splits_rejected"] += 1
+                    elif not v.handle_setpoint(m, src):
+                        self.counters["setpoints_rejected"] += 1
 
     def _dispatch(self, tr: Transport, addr: Address | None, sysid: int, compid: int, name: str, msg: Any,
                   raw: bytes | bytearray) -> None:

@@ -14,11 +14,12 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, fields
 
+import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from cosim.errors import CosimError
 from cosim.mavlink.signing import Signing, signing_timestamp_now
-from cosim.mavlink.wire import FastDecoder, LeanFrame, decode_lean_many
+from cosim.mavlink.wire import FastDecoder, LeanFrame, decode_lean_batch, decode_lean_many
 
 Address = tuple[str, int]
 
@@ -82,6 +83,14 @@ class Parser:
             return None
         frames = decode_lean_many(data)
         return frames if frames is not None and len(frames) <= MAX_FRAMES_PER_DATAGRAM else None
+
+    def lean_batch(self, data: bytes, n_power: int) -> tuple[list[list[int]], np.ndarray] | None:
+        """``wire.decode_lean_batch`` of ``data`` (at most MAX_FRAMES_PER_DATAGRAM frames) when this link is
+        unsigned; None for anything else, which goes through :meth:`parse`."""
+        if self._signing is not None:
+            return None
+        batch = decode_lean_batch(data, n_power)
+        return batch if batch is not None and len(batch[0]) <= MAX_FRAMES_PER_DATAGRAM else None
 
     def _reset(self) -> None:
         m = self._mav

@@ -494,6 +494,28 @@ class Vehicle:
             self.setpoints_ignored += 1
         return True
 
+    def set_velocity_setpoint(self, vel_enu: np.ndarray, src: Source) -> None:
+        """:meth:`handle_setpoint`'s common case, decoded and checked by ``wire.decode_lean_batch``: LOCAL_NED, a
+        finite velocity (``vel_enu``, ENU m/s, kept as given), position, acceleration and yaw ignored."""
+        self._sp_seq += 1
+        setpoints = self.setpoints
+        setpoints[src] = Setpoint(src, self._link_now(src.transport), self._sp_seq, vel_enu, None, None)
+        if len(setpoints) > MAX_SETPOINT_SOURCES:
+            oldest = min((sp for s, sp in setpoints.items() if s != self.owner), key=lambda sp: sp.seq)
+            del setpoints[oldest.source]
+        if self.mode is Mode.OFFBOARD and src != self.owner:
+            self.setpoints_ignored += 1
+
+    def set_power_split(self, values: np.ndarray, src: Source) -> bool:
+        """:meth:`handle_power_split`'s common case, decoded and checked by ``wire.decode_lean_batch``: the whole
+        split (m finite values, kept as given) in one frame; False unless it comes from the policy link."""
+        if src != self.policy:
+            return False
+        self.power_split = values
+        self.power_split_source = src
+        self._split_pending = None
+        return True
+
     def handle_power_split(self, payload: bytes, src: Source) -> bool:
         """TUNNEL(payload_type TUNNEL_POWER_SPLIT): ``<IBB`` time_boot_ms, first index, total m, then f32s.
 

@@ -19,6 +19,8 @@ import numba
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
+from cosim.mavlink import px4
+
 _HEADER = struct.Struct("<BBBBBBBHB")  # magic, len, incompat, compat, seq, sysid, compid, msgid (low 16, high 8)
 _CRC = struct.Struct("<H")
 _MCRF4XX = getattr(mavlink2, "mcrf4xx", None)  # fastcrc's C implementation, when pymavlink found it
@@ -215,6 +217,10 @@ def _fields(data: bytes) -> LeanFrame:
     return _tuple_new(LeanFrame, (data[5], data[6], _TUNNEL_NAME, fields))
 
 
+#: the fields of one frame that passed ``decode_lean``'s checks (``scan_frames``, ``decode_lean_batch``)
+lean_fields = _fields
+
+
 def decode_lean_many(data: bytes) -> list[tuple[bytes, LeanFrame]] | None:
     """``decode_lean`` for a datagram of one or more such frames back to back (the policy link sends a tick's
     frames in one): per frame its bytes and fields; None if any part of ``data`` is anything else."""
@@ -392,3 +398,120 @@ def scan_frames(data: bytes) -> list[int] | None:
     else (the caller hands the datagram to the full parser, which counts what is wrong)."""
     ends = _scan_frames(np.frombuffer(data, np.uint8), _SETPOINT_ID, _SETPOINT_CRC, _TUNNEL_ID, _TUNNEL_CRC)
     return ends.tolist() if len(ends) >= 2 else None
+
+
+# --- a datagram of such frames, checked and decoded in one compiled pass ----------------------------------------
+#: ``decode_lean_batch`` codes: what a frame asks of the fleet
+LEAN_VELOCITY = 0  # SET_POSITION_TARGET_LOCAL_NED in LOCAL_NED, velocity only (position, acceleration, yaw ignored)
+LEAN_SPLIT = 1  # TUNNEL power split carrying the whole split (first index 0, all m values, m = the fleet's width)
+LEAN_OTHER = 2  # any other setpoint or power split: the vehicle's general handler decides (``_fields``)
+LEAN_IGNORED = 3  # TUNNEL of another payload type: counted and recorded, not handled
+#: the columns of ``decode_lean_batch``'s rows
+LEAN_COLUMNS = ("end", "sysid", "compid", "target_system", "target_component", "code")
+
+
+@numba.njit(cache=True)
+def _byte(f: np.ndarray, at: int, plen: int) -> int:
+    """Byte ``at`` of the payload of frame ``f`` (``plen`` bytes from f[10]); MAVLink 2's cut trailing zeros read
+    as zeros."""
+    return f[10 + at] if at < plen else 0
+
+
+@numba.njit(cache=True)
+def _f32_at(buf: np.ndarray, at: int, plen: int, word: np.ndarray) -> float:
+    """The little-endian float32 at payload offset ``at`` of a frame whose payload (``plen`` bytes) starts at
+    buf[10 + ...] (MAVLink 2's cut trailing zeros read as zeros), as a float64. ``word``: a (1,) uint32 scratch."""
+    v = 0
+    for b in range(4):
+        if at + b < plen:
+            v |= np.uint32(buf[10 + at + b]) << np.uint32(8 * b)
+    word[0] = v
+    return np.float64(word.view(np.float32)[0])
+
+
+@numba.njit(cache=True)
+def _decode_lean_batch(buf: np.ndarray, n_power: int, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    # c: SETPOINT id and CRC_EXTRA, TUNNEL id and CRC_EXTRA, LOCAL_NED, the power split's payload type, then the
+    # type_mask bits POS, VEL, ACC, YAW
+    n = buf.shape[0]
+    cap = n // 12 + 1
+    rows = np.empty((cap, 6), np.int64)
+    vals = np.zeros((cap, max(3, n_power)), np.float64)
+    word = np.empty(1, np.uint32)
+    k = 0
+    at = 0
+    while at < n:
+        if n - at < 12 or buf[at] != 0xFD or buf[at + 2] != 0:
+            return rows[:0], vals[:0]
+        plen = buf[at + 1]
+        end = at + 12 + plen
+        if end > n:
+            return rows[:0], vals[:0]
+        msgid = buf[at + 7] | (buf[at + 8] << 8) | (buf[at + 9] << 16)
+        if msgid == c[0]:
+            extra = c[1]
+        elif msgid == c[2]:
+            extra = c[3]
+        else:
+            return rows[:0], vals[:0]
+        if (buf[end - 2] | (buf[end - 1] << 8)) != _crc_mcrf4xx(buf, at + 1, end - 2, extra):
+            return rows[:0], vals[:0]
+        f = buf[at:end]  # the frame; its payload is f[10:10 + plen], zeros after it
+        rows[k, 0] = end
+        rows[k, 1] = f[5]
+        rows[k, 2] = f[6]
+        code = LEAN_OTHER
+        if msgid == c[0]:  # time_boot_ms, x y z, vx vy vz, afx afy afz, yaw, yaw_rate, type_mask, target, frame
+            mask = _byte(f, 48, plen) | (_byte(f, 49, plen) << 8)
+            rows[k, 3] = _byte(f, 50, plen)
+            rows[k, 4] = _byte(f, 51, plen)
+            frame = _byte(f, 52, plen)
+            if (frame == c[4] and mask & c[6] == c[6] and mask & c[7] == 0 and mask & c[8] == c[8]
+                    and mask & c[9] != 0):
+                vx = _f32_at(f, 16, plen, word)
+                vy = _f32_at(f, 20, plen, word)
+                vz = _f32_at(f, 24, plen, word)
+                if np.isfinite(vx) and np.isfinite(vy) and np.isfinite(vz):
+                    vals[k, 0] = vy  # NED -> ENU: east = y, north = x, up = -down
+                    vals[k, 1] = vx
+                    vals[k, 2] = -vz
+                    code = LEAN_VELOCITY
+        else:  # payload_type, target sys/comp, payload_length, then the data (uint32 t_ms, uint8 first, uint8 m, f32s)
+            ptype = _byte(f, 0, plen) | (_byte(f, 1, plen) << 8)
+            rows[k, 3] = _byte(f, 2, plen)
+            rows[k, 4] = _byte(f, 3, plen)
+            if ptype != c[5]:
+                code = LEAN_IGNORED
+            else:
+                dlen = min(_byte(f, 4, plen), TUNNEL_PAYLOAD_MAX)
+                m = (dlen - SPLIT_HEAD_LEN) // 4
+                first = _byte(f, 9, plen)
+                total = _byte(f, 10, plen)
+                if (dlen >= SPLIT_HEAD_LEN and (dlen - SPLIT_HEAD_LEN) % 4 == 0 and m >= 1 and first == 0
+                        and m == total and total == n_power):
+                    ok = True
+                    for j in range(m):
+                        x = _f32_at(f, 5 + SPLIT_HEAD_LEN + 4 * j, plen, word)
+                        if not np.isfinite(x):
+                            ok = False
+                        vals[k, j] = x
+                    if ok:
+                        code = LEAN_SPLIT
+        rows[k, 5] = code
+        k += 1
+        at = end
+    return rows[:k], vals[:k]
+
+
+_LEAN_CONSTS = np.array([_SETPOINT_ID, _SETPOINT_CRC, _TUNNEL_ID, _TUNNEL_CRC, mavlink2.MAV_FRAME_LOCAL_NED,
+                         px4.TUNNEL_POWER_SPLIT, px4.MASK_POS, px4.MASK_VEL, px4.MASK_ACC, px4.MASK_YAW], np.int64)
+
+
+def decode_lean_batch(data: bytes, n_power: int) -> tuple[list[list[int]], np.ndarray] | None:
+    """A datagram of one or more unsigned MAVLink 2 SET_POSITION_TARGET_LOCAL_NED / TUNNEL frames back to back, each
+    passing ``decode_lean``'s checks, decoded in one pass: (rows, values) with per frame a row ``LEAN_COLUMNS``
+    (its end offset in ``data``, sender, target, a ``LEAN_*`` code) and a row of ``values``: for LEAN_VELOCITY the
+    velocity in ENU (``Vehicle.handle_setpoint``'s conversion of the float32 fields), for LEAN_SPLIT the m values.
+    None if any byte of ``data`` is anything else (the caller hands it to the full parser, which counts it)."""
+    rows, vals = _decode_lean_batch(np.frombuffer(data, np.uint8), int(n_power), _LEAN_CONSTS)
+    return (rows.tolist(), vals) if len(rows) else None

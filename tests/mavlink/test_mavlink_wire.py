@@ -105,3 +105,90 @@ def test_policy_tick_packer_gives_pack_v2s_frames_and_scan_finds_them() -> None:
     assert wire.scan_frames(ref[0] + hb) is None  # another message type: the full parser's
     with __import__("pytest").raises(ValueError, match="float32"), np.errstate(over="ignore"):
         wire.PolicyTickPacker([1], 190, 191, 1, 1, 3527, 0xC051).pack(0, 0, np.array([[1e39, 0, 0]]), None)
+
+
+def test_decode_lean_batch_leaves_vehicles_as_the_general_handlers_do() -> None:
+    """Per frame of a datagram, what ``decode_lean_batch`` decodes and the vehicle's fast setters do gives the same
+    vehicle state and the same answer as ``decode_lean``'s fields through ``handle_setpoint`` / ``handle_power_split``
+    (setpoints of every mask and frame kind, NaN/inf/zero values, truncated payloads, splits of every shape)."""
+    import numpy as np
+
+    from cosim.mavlink import Fleet, px4
+    from cosim.mavlink.vehicle import Source
+    from cosim.world.geo import GeoFrame
+
+    rng = random.Random(11)
+    frame = GeoFrame(40.4168, -3.7038, 650.0)
+    enc = mavlink2.MAVLink(None, 190, 191)
+    masks = [3527, 2503, 2552, 3520, 3576, 3527 | 512, 0, 3527 & ~1024, 0xFFFF]
+    frames_kinds = [1, 1, 1, 7, 8, 9, 12, 0, 21]
+    seen = set()
+    for _ in range(120):
+        m = rng.choice([0, 1, 3, 5, 30])
+        home = np.array([[0.0, 0.0, 0.0], [10.0, 0.0, 0.0]])
+        fleets = [Fleet(frame, home, n_power=m) for _ in range(2)]
+        for fl in fleets:
+            fl.policy_link()
+            fl.publish_state(1.0, home + [0, 0, 20], np.zeros((2, 3)), np.ones(2))
+            for v in fl.vehicles:  # armed in OFFBOARD under the policy, as in a run
+                v.armed, v.mode, v.owner = True, px4.Mode.OFFBOARD, fl.policy_source
+        ref_fl, fast_fl = fleets
+        sources = [ref_fl.policy_source, Source("gcs", 255, 190)]
+        raws = []
+        for _ in range(rng.randrange(1, 9)):
+            target = rng.choice([1, 2, 1, 2, 9])
+            if rng.random() < 0.5:
+                val = lambda: rng.choice([0.0, -0.0, rng.uniform(-20, 20), float("nan"), float("inf")])  # noqa: E731
+                msg = mavlink2.MAVLink_set_position_target_local_ned_message(
+                    rng.randrange(2**32), target, rng.choice([1, 1, 0, 5]), rng.choice(frames_kinds),
+                    rng.choice(masks), val(), val(), val(), *(val() for _ in range(3)), 0.0, 0.0, 0.0,
+                    rng.choice([0.0, 1.0, float("nan")]), 0.0)
+            else:
+                k = rng.choice([m, m, max(m - 1, 0), m + 1, 0])
+                vals = [rng.choice([rng.random(), 0.0, rng.random(), float("nan")]) for _ in range(k)]
+                data = (np.array([rng.randrange(2**32)], "<u4").tobytes()
+                        + bytes((rng.choice([0, 0, 1]), rng.choice([m, m, m + 1]))) + np.array(vals, "<f4").tobytes())
+                data = data[:rng.choice([len(data), len(data), max(len(data) - 3, 0)])][:128]
+                length = rng.choice([len(data), len(data), len(data) + 1, 200])
+                msg = mavlink2.MAVLink_tunnel_message(target, rng.choice([1, 0, 1, 3]),
+                                                      rng.choice([0xC051, 0xC051, 0xC051, 7]), min(length, 255),
+                                                      list(data.ljust(128, b"\0")))
+            raws.append(msg.pack(enc))
+        datagram = b"".join(raws)
+        rows, values = wire.decode_lean_batch(datagram, m)
+        assert [r[0] for r in rows] == np.cumsum([len(r) for r in raws]).tolist()
+        for k, raw in enumerate(raws):
+            lf = wire.decode_lean(raw)
+            end, sysid, compid, target, target_comp, code = rows[k]
+            f = lf.fields
+            assert (sysid, compid, target, target_comp) == (lf.sysid, lf.compid, f.target_system, f.target_component)
+            seen.add(code)
+            if code == wire.LEAN_IGNORED:
+                assert lf.name == "TUNNEL" and f.payload_type != px4.TUNNEL_POWER_SPLIT
+                continue
+            src = sources[k % 2]
+            vr, vf = ref_fl._by_sysid.get(target), fast_fl._by_sysid.get(target)
+            if vr is None:
+                continue
+            if lf.name == "TUNNEL":
+                ok_ref = vr.handle_power_split(f.payload[:min(f.payload_length, len(f.payload))], src)
+            else:
+                ok_ref = vr.handle_setpoint(f, src)
+            if code == wire.LEAN_VELOCITY:
+                vf.set_velocity_setpoint(values[k, :3], src)
+                ok = True
+            elif code == wire.LEAN_SPLIT:
+                ok = vf.set_power_split(values[k, :m], src)
+            else:
+                g = wire.lean_fields(raw).fields
+                ok = (vf.handle_power_split(g.payload[:min(g.payload_length, len(g.payload))], src)
+                      if lf.name == "TUNNEL" else vf.handle_setpoint(g, src))
+            assert ok == ok_ref
+            assert vf.snapshot() == vr.snapshot()
+            assert [sp.vel_enu.tolist() for sp in vf.setpoints.values()] == [
+                sp.vel_enu.tolist() for sp in vr.setpoints.values()]
+        bad = bytearray(datagram)
+        bad[rng.randrange(len(bad))] ^= 0x04
+        assert wire.decode_lean_batch(bytes(bad), m) is None
+        assert wire.decode_lean_batch(datagram[:-1], m) is None and wire.decode_lean_batch(datagram + b"\0", m) is None
+    assert seen == {wire.LEAN_VELOCITY, wire.LEAN_SPLIT, wire.LEAN_OTHER, wire.LEAN_IGNORED}
