@@ -95,13 +95,13 @@ class PolicyLink:
         fl = self._fleet
         n = fl.n
         vel = np.asarray(vel_enu, dtype=float)
-        if vel.shape != (n, 3) or not all_finite(vel):
+        if vel.shape != (n, 3):
             raise ValueError(f"vel_enu must be a finite ({n}, 3) array, got shape {vel.shape}")
         m = fl.state.n_power
         split = None
         if power_split is not None and m > 0:
             split = np.asarray(power_split, dtype=float)
-            if split.shape != (n, m) or not all_finite(split):
+            if split.shape != (n, m):
                 raise ValueError(f"power_split must be a finite ({n}, {m}) array, got shape {split.shape}")
         t_ms = fl.state.time_boot_ms
         enc = self._enc
@@ -110,19 +110,22 @@ class PolicyLink:
                 self._packer = wire.PolicyTickPacker(fl.sysids, enc.srcSystem, enc.srcComponent, px4.VEHICLE_COMPID,
                                                      mavlink2.MAV_FRAME_LOCAL_NED, px4.MASK_VELOCITY,
                                                      px4.TUNNEL_POWER_SPLIT)
-            # ENU -> NED: north = y, east = x, down = -z
-            data, ends = self._packer.pack(t_ms, enc.seq, np.stack((vel[:, 1], vel[:, 0], -vel[:, 2]), axis=1),
-                                           split)
-            if len(ends) <= MAX_FRAMES_PER_DATAGRAM:
+            # (checks that every value is a finite float32, the NED swap and the framing, in one pass)
+            data, count = self._packer.pack_enu(t_ms, enc.seq, vel if vel.flags.c_contiguous else vel.copy(),
+                                                split if split is None or split.flags.c_contiguous else split.copy())
+            if count <= MAX_FRAMES_PER_DATAGRAM:
                 self._tr.to_fleet.append(data)
             else:  # a large fleet: datagrams of at most MAX_FRAMES_PER_DATAGRAM frames, as the parser takes them
+                ends = wire.scan_frames(data)
                 cuts = [0, *ends[MAX_FRAMES_PER_DATAGRAM - 1::MAX_FRAMES_PER_DATAGRAM]]
                 if cuts[-1] != ends[-1]:
                     cuts.append(ends[-1])
                 self._tr.to_fleet.extend(data[a:b] for a, b in zip(cuts[:-1], cuts[1:], strict=True))
-            enc.seq = (enc.seq + len(ends)) & 0xFF
-            self.stats.tx_frames += len(ends)
+            enc.seq = (enc.seq + count) & 0xFF
+            self.stats.tx_frames += count
             return
+        if not all_finite(vel) or not all_finite(split):
+            raise ValueError("vel_enu and power_split must be finite")
         seq, src_sys, src_comp = enc.seq, enc.srcSystem, enc.srcComponent
         pack, setpoint_payload, tunnel_payload = wire.pack_v2, wire.setpoint_velocity_payload, wire.tunnel_payload
         sp_id, sp_crc = wire.SETPOINT.id, wire.SETPOINT.crc_extra

@@ -336,6 +336,30 @@ def _pack_policy_tick(t_ms: int, seq: int, sysids: np.ndarray, vel_ned: np.ndarr
     return out[:at], ends
 
 
+@numba.njit(cache=True)
+def _pack_policy_tick_enu(t_ms: int, seq: int, sysids: np.ndarray, vel_enu: np.ndarray, split: np.ndarray,
+                          c: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """``_pack_policy_tick`` of ENU velocities and a split given as float64 (n, m, m = 0: no split): made float32
+    and NED here; the third value is 0, or 1 / 2 when a velocity / split value is not a finite float32 (nothing
+    packed then)."""
+    n = sysids.shape[0]
+    v32 = np.empty((n, 3), np.float32)
+    for i in range(n):  # ENU -> NED: north = y, east = x, down = -z
+        v32[i, 0] = vel_enu[i, 1]
+        v32[i, 1] = vel_enu[i, 0]
+        v32[i, 2] = -vel_enu[i, 2]
+    if not np.all(np.isfinite(v32)):
+        return np.empty(0, np.uint8), np.empty(0, np.int64), 1
+    s32 = np.empty(split.shape, np.float32)
+    for i in range(n):
+        for j in range(split.shape[1]):
+            s32[i, j] = split[i, j]
+    if not np.all(np.isfinite(s32)):
+        return np.empty(0, np.uint8), np.empty(0, np.int64), 2
+    out, ends = _pack_policy_tick(t_ms, seq, sysids, v32.view(np.uint8), s32.view(np.uint8), c)
+    return out, ends, 0
+
+
 class PolicyTickPacker:
     """Frames one tick of the policy link (``pack``): per UAV i (``sysids[i]``) a velocity-only
     SET_POSITION_TARGET_LOCAL_NED and, with a power split, a TUNNEL carrying it (``policy.power_split_payloads``'
@@ -348,6 +372,7 @@ class PolicyTickPacker:
         self._c = np.array([src_sys, src_comp, target_comp, coord_frame, type_mask, ptype, SETPOINT.id,
                             int(SETPOINT.crc_extra), TUNNEL.id, int(TUNNEL.crc_extra)], np.int64)
         self._no_split = np.zeros((len(sysids), 0), np.uint8)
+        self._no_split64 = np.zeros((len(sysids), 0), np.float64)
 
     def pack(self, t_ms: int, seq: int, vel_ned: np.ndarray, split: np.ndarray | None) -> tuple[bytes, list[int]]:
         """``vel_ned`` (n, 3) and ``split`` (n, m <= 30, or None / m = 0: no TUNNEL), both made float32 here ->
@@ -363,6 +388,19 @@ class PolicyTickPacker:
             raise ValueError("PolicyTickPacker: at most 30 power split values per UAV")
         buf, ends = _pack_policy_tick(int(t_ms) & 0xFFFFFFFF, int(seq), self.sysids, v, s8, self._c)
         return buf.tobytes(), ends.tolist()
+
+    def pack_enu(self, t_ms: int, seq: int, vel_enu: np.ndarray, split: np.ndarray | None) -> tuple[bytes, int]:
+        """:meth:`pack` of ENU velocities (n, 3) and a split (n, m <= 30, or None), both float64, in one compiled
+        pass (the NED swap and the float32 rounding included) -> (the frames back to back, how many). Raises
+        ValueError when a value is not a finite float32 (MAVLink's type)."""
+        s = self._no_split64 if split is None else split
+        if s.shape[1] > 30:
+            raise ValueError("PolicyTickPacker: at most 30 power split values per UAV")
+        buf, ends, bad = _pack_policy_tick_enu(int(t_ms) & 0xFFFFFFFF, int(seq), self.sysids, vel_enu, s, self._c)
+        if bad:
+            raise ValueError(f"{'vel_enu' if bad == 1 else 'power_split'}: a value is not a finite float32 "
+                             "(MAVLink's type)")
+        return buf.tobytes(), len(ends)
 
 
 @numba.njit(cache=True)

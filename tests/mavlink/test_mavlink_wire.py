@@ -84,6 +84,8 @@ def test_policy_tick_packer_gives_pack_v2s_frames_and_scan_finds_them() -> None:
         seq, t_ms = int(rng.integers(0, 256)), int(rng.integers(0, 2**32))
         packer = wire.PolicyTickPacker(sysids, 190, 191, 1, 1, 3527, 0xC051)
         data, ends = packer.pack(t_ms, seq, vel, split)
+        enu = np.stack((vel[:, 1], vel[:, 0], -vel[:, 2]), axis=1)  # the same velocities in ENU
+        assert packer.pack_enu(t_ms, seq, enu, split) == (data, len(ends))
         ref = []
         for i, sysid in enumerate(sysids):
             ref.append(wire.pack_v2(84, 143, wire.setpoint_velocity_payload(t_ms, sysid, 1, 1, 3527, *vel[i].tolist()),
@@ -105,6 +107,11 @@ def test_policy_tick_packer_gives_pack_v2s_frames_and_scan_finds_them() -> None:
     assert wire.scan_frames(ref[0] + hb) is None  # another message type: the full parser's
     with __import__("pytest").raises(ValueError, match="float32"), np.errstate(over="ignore"):
         wire.PolicyTickPacker([1], 190, 191, 1, 1, 3527, 0xC051).pack(0, 0, np.array([[1e39, 0, 0]]), None)
+    for bad_v, bad_s, which in ((1e39, 0.5, "vel_enu"), (np.nan, 0.5, "vel_enu"), (0.0, np.inf, "power_split"),
+                                (0.0, -1e39, "power_split")):
+        with __import__("pytest").raises(ValueError, match=which):
+            wire.PolicyTickPacker([1, 2], 190, 191, 1, 1, 3527, 0xC051).pack_enu(
+                0, 0, np.array([[0.0, 0, 0], [0, 0, bad_v]]), np.array([[0.5, 0.5], [bad_s, 0.5]]))
 
 
 def test_decode_lean_batch_leaves_vehicles_as_the_general_handlers_do() -> None:
