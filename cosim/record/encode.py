@@ -12,16 +12,22 @@ from typing import Any
 import numpy as np
 import orjson
 from foxglove_schemas_protobuf.Color_pb2 import Color
+from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 from foxglove_schemas_protobuf.LinePrimitive_pb2 import LinePrimitive
+from foxglove_schemas_protobuf.LocationFix_pb2 import LocationFix
 from foxglove_schemas_protobuf.LocationFixes_pb2 import LocationFixes
 from foxglove_schemas_protobuf.Log_pb2 import Log
 from foxglove_schemas_protobuf.Point3_pb2 import Point3
 from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud
+from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
 from foxglove_schemas_protobuf.SceneEntity_pb2 import SceneEntity
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+from foxglove_schemas_protobuf.TextPrimitive_pb2 import TextPrimitive
+from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
 from google.protobuf.descriptor import FileDescriptor
 from google.protobuf.descriptor_pb2 import FileDescriptorSet
+from numba import njit
 
 from cosim.record import types as rt
 from cosim.record.types import StaticScene, TickRecord
@@ -105,11 +111,11 @@ def restore_nonfinite(arr: np.ndarray, marks: list[list[Any]] | None) -> np.ndar
 # encodings; so the parts that never change are serialized once (with the official classes) and only the
 # changing ones per tick. The result is the bytes ``SerializeToString`` gives for the whole message (tested).
 
-def _tag(message_class: Any, field: str) -> int:
-    """The one-byte tag of a length-delimited field (number < 16)."""
+def _tag(message_class: Any, field: str, wire_type: int = 2) -> int:
+    """The one-byte tag of a field (number < 16); wire type 2: length-delimited, 1: 64-bit."""
     number = message_class.DESCRIPTOR.fields_by_name[field].number
     assert number < 16, f"{message_class.__name__}.{field}: tag needs more than one byte"
-    return number << 3 | 2
+    return number << 3 | wire_type
 
 
 def _varint(n: int) -> bytes:
@@ -125,35 +131,6 @@ def _len_field(tag: int, payload: bytes) -> bytes:
     """A length-delimited field: tag, varint length, payload."""
     n = len(payload)
     return (bytes((tag, n)) if n < 0x80 else bytes((tag,)) + _varint(n)) + payload
-
-
-#: one entry of a repeated Point3 field: tag, length, then x, y, z as tagged doubles (29 bytes, no padding)
-_POINT_ENTRY = np.dtype([("tag", "u1"), ("len", "u1"), ("tx", "u1"), ("x", "<f8"), ("ty", "u1"), ("y", "<f8"),
-                         ("tz", "u1"), ("z", "<f8")])
-_POINT_COORD_TAGS = tuple(Point3.DESCRIPTOR.fields_by_name[c].number << 3 | 1 for c in "xyz")  # 64-bit wire type
-
-
-def _point_entries(tag: int, xyz: np.ndarray) -> tuple[bytes, list[int]]:
-    """Rows of ``xyz`` as entries of the repeated Point3 field ``tag``, as protobuf writes them (proto3 leaves out
-    a coordinate that is +0.0); returns the bytes and the offset where each entry starts (plus the end)."""
-    xyz = np.ascontiguousarray(xyz, dtype=np.float64)
-    k = len(xyz)
-    rec = np.empty(k, _POINT_ENTRY)
-    rec["tag"] = tag
-    rec["tx"], rec["ty"], rec["tz"] = _POINT_COORD_TAGS
-    rec["x"], rec["y"], rec["z"] = xyz[:, 0], xyz[:, 1], xyz[:, 2]
-    zero = xyz.view(np.uint64) == 0  # exactly +0.0 (-0.0 is written)
-    if not zero.any():
-        rec["len"] = 27
-        return rec.tobytes(), list(range(0, 29 * k + 1, 29))
-    dropped = zero.sum(axis=1)
-    rec["len"] = 27 - 9 * dropped
-    keep = np.ones((k, 29), dtype=bool)
-    for j, first in enumerate((2, 11, 20)):
-        keep[zero[:, j], first:first + 9] = False
-    starts = np.zeros(k + 1, dtype=np.int64)
-    np.cumsum(29 - 9 * dropped, out=starts[1:])
-    return rec.view(np.uint8).reshape(k, 29)[keep].tobytes(), starts.tolist()
 
 
 def _stamp(ts: Any, ns: int) -> None:
@@ -316,39 +293,246 @@ class Restamper:
         stamp = SceneEntity()
         _stamp(stamp.timestamp, ns)
         head = stamp.SerializeToString()
-        return b"".join(_len_field(_UPDATE_ENTITIES_TAG, head + rest) for rest in self._rest)
+        return b"".join(_len_field(_ENTITY, head + rest) for rest in self._rest)
+
+
+# --- the per-tick protobuf messages, written by one compiled pass ----------------------------------------
+# /tf, /uav/gps and /scene/links change per tick only in timestamps, doubles and which lines exist: the kernel
+# writes them field by field into one buffer from the fixed parts serialized once per UAV count (ids, colours,
+# line heads). proto3 leaves out a double that is +0.0 (bit pattern zero; -0.0 and NaN are written) and an
+# int that is 0; a submessage that was set is written even when empty (its timestamp at time 0).
+
+#: tags of the fields the kernel writes (field number << 3 | wire type: 2 length-delimited, 1 64-bit)
+_TF_ENTRY = _tag(FrameTransforms, "transforms")
+_TF_STAMP = _tag(FrameTransform, "timestamp")
+_TF_TRANSLATION = _tag(FrameTransform, "translation")
+_TF_ROTATION = _tag(FrameTransform, "rotation")
+_FIX_ENTRY = _tag(LocationFixes, "fixes")
+_FIX_STAMP = _tag(LocationFix, "timestamp")
+_FIX_LAT, _FIX_LON, _FIX_ALT = (_tag(LocationFix, f, 1) for f in ("latitude", "longitude", "altitude"))
+_ENTITY = _tag(SceneUpdate, "entities")
+_ENTITY_STAMP = _tag(SceneEntity, "timestamp")
+_ENTITY_LINES = _tag(SceneEntity, "lines")
+_ENTITY_TEXTS = _tag(SceneEntity, "texts")
+_LINE_POINTS = _tag(LinePrimitive, "points")
+_LINE_COLOR = _tag(LinePrimitive, "color")
+_TEXT_TEXT = _tag(TextPrimitive, "text")
+_X, _Y, _Z = (_tag(Point3, c, 1) for c in "xyz")  # Point3 and Vector3
+_QZ, _QW = (_tag(Quaternion, c, 1) for c in "zw")
+_R, _G, _B, _A = (_tag(Color, c, 1) for c in "rgba")
+assert tuple(_tag(Vector3, c, 1) for c in "xyz") == (_X, _Y, _Z)
+
+
+@njit(cache=True)
+def _put_f64(out: np.ndarray, at: int, tag: int, v: float, sc: np.ndarray, sc8: np.ndarray) -> int:
+    """A double field (left out when +0.0); ``sc``/``sc8``: a 1-element float64 scratch and its bytes."""
+    if v == 0.0 and math.copysign(1.0, v) > 0.0:
+        return at
+    out[at] = tag
+    sc[0] = v
+    for k in range(8):  # (element by element: a slice assignment costs more than the copy)
+        out[at + 1 + k] = sc8[k]
+    return at + 9
+
+
+@njit(cache=True)
+def _put(out: np.ndarray, at: int, src: np.ndarray, start: int, end: int) -> int:
+    """Copy ``src[start:end]`` to ``out[at:]``."""
+    for k in range(start, end):
+        out[at] = src[k]
+        at += 1
+    return at
+
+
+@njit(cache=True)
+def _close(out: np.ndarray, start: int, end: int) -> int:
+    """Finish the length-delimited field whose tag is at ``start`` (one length byte reserved after it, the
+    payload from ``start + 2`` to ``end``): write the varint length, moving the payload if it needs more bytes."""
+    n = end - start - 2
+    if n < 0x80:
+        out[start + 1] = n
+        return end
+    k = 1
+    m = n >> 7
+    while m:
+        k += 1
+        m >>= 7
+    for q in range(end - 1, start + 1, -1):  # move the payload k - 1 bytes on, last byte first
+        out[q + k - 1] = out[q]
+    m = n
+    p = start + 1
+    while m > 0x7F:
+        out[p] = (m & 0x7F) | 0x80
+        m >>= 7
+        p += 1
+    out[p] = m
+    return end + k - 1
+
+
+@njit(cache=True)
+def _put_point(out: np.ndarray, at: int, tag: int, x: float, y: float, z: float, sc: np.ndarray,
+               sc8: np.ndarray) -> int:
+    """One entry of a repeated Point3 field."""
+    s = at
+    out[at] = tag
+    at += 2
+    at = _put_f64(out, at, _X, x, sc, sc8)
+    at = _put_f64(out, at, _Y, y, sc, sc8)
+    at = _put_f64(out, at, _Z, z, sc, sc8)
+    return _close(out, s, at)
+
+
+@njit(cache=True)
+def _tick_messages(stamp: np.ndarray, parts: np.ndarray, part_at: np.ndarray, pos: np.ndarray, qz: np.ndarray,
+                   qw: np.ndarray, lat: np.ndarray, lon: np.ndarray, alt: np.ndarray, gd: np.ndarray,
+                   pd: np.ndarray, ant: np.ndarray, link_dev: np.ndarray, mask: np.ndarray, serving: np.ndarray,
+                   sinr: np.ndarray, lo: float, span: float) -> tuple[np.ndarray, int, int, int]:
+    """/tf, /uav/gps and /scene/links of one tick, one after the other in the returned buffer (with the ends of
+    the three). ``stamp``: the serialized Timestamp; ``parts[part_at[j]:part_at[j + 1]]``: part j, for UAV i
+    4i: /tf's frame ids, 4i + 1: /uav/gps's frame id and colour, 4i + 2: the link entity's frame and id, 4i + 3:
+    the device line's colour; 4n: the device line's head, 4n + 1: the serving line's head (fields before the
+    points)."""
+    n, m = mask.shape
+    g = len(gd)
+    n_ant = len(ant)
+    out = np.empty(len(parts) + n * (384 + 64 * m) + 64, np.uint8)
+    sc = np.empty(1, np.float64)
+    sc8 = sc.view(np.uint8)
+    ns = len(stamp)
+    at = 0
+    for i in range(n):  # /tf: FrameTransform(timestamp, parent and child frame, translation, rotation)
+        e = at
+        out[at] = _TF_ENTRY
+        at += 2
+        out[at] = _TF_STAMP
+        out[at + 1] = ns
+        at = _put(out, at + 2, stamp, 0, ns)
+        at = _put(out, at, parts, part_at[4 * i], part_at[4 * i + 1])
+        s = at
+        out[at] = _TF_TRANSLATION
+        at += 2
+        at = _put_f64(out, at, _X, pos[i, 0], sc, sc8)
+        at = _put_f64(out, at, _Y, pos[i, 1], sc, sc8)
+        at = _put_f64(out, at, _Z, pos[i, 2], sc, sc8)
+        at = _close(out, s, at)
+        s = at
+        out[at] = _TF_ROTATION
+        at += 2
+        at = _put_f64(out, at, _QZ, qz[i], sc, sc8)
+        at = _put_f64(out, at, _QW, qw[i], sc, sc8)
+        at = _close(out, s, at)
+        at = _close(out, e, at)
+    end_tf = at
+    for i in range(n):  # /uav/gps: LocationFix(latitude, longitude, altitude, timestamp, frame id, colour)
+        e = at
+        out[at] = _FIX_ENTRY
+        at += 2
+        at = _put_f64(out, at, _FIX_LAT, lat[i], sc, sc8)
+        at = _put_f64(out, at, _FIX_LON, lon[i], sc, sc8)
+        at = _put_f64(out, at, _FIX_ALT, alt[i], sc, sc8)
+        out[at] = _FIX_STAMP
+        out[at + 1] = ns
+        at = _put(out, at + 2, stamp, 0, ns)
+        at = _put(out, at, parts, part_at[4 * i + 1], part_at[4 * i + 2])
+        at = _close(out, e, at)
+    end_gps = at
+    for i in range(n):  # /scene/links: SceneEntity(timestamp, frame and id, the device line, the serving line)
+        e = at
+        out[at] = _ENTITY
+        at += 2
+        out[at] = _ENTITY_STAMP
+        out[at + 1] = ns
+        at = _put(out, at + 2, stamp, 0, ns)
+        at = _put(out, at, parts, part_at[4 * i + 2], part_at[4 * i + 3])
+        x, y, z = pos[i, 0], pos[i, 1], pos[i, 2]
+        s = -1
+        for j in range(m):
+            if mask[i, j]:
+                if s < 0:
+                    s = at
+                    out[at] = _ENTITY_LINES
+                    at = _put(out, at + 2, parts, part_at[4 * n], part_at[4 * n + 1])
+                d = link_dev[i, j]
+                at = _put_point(out, at, _LINE_POINTS, x, y, z, sc, sc8)
+                if d < g:
+                    at = _put_point(out, at, _LINE_POINTS, gd[d, 0], gd[d, 1], gd[d, 2], sc, sc8)
+                else:
+                    at = _put_point(out, at, _LINE_POINTS, pd[d - g, 0], pd[d - g, 1], pd[d - g, 2], sc, sc8)
+        if s >= 0:
+            at = _put(out, at, parts, part_at[4 * i + 3], part_at[4 * i + 4])
+            at = _close(out, s, at)
+        k = serving[i]
+        if 0 <= k < n_ant:
+            s = at
+            out[at] = _ENTITY_LINES
+            at = _put(out, at + 2, parts, part_at[4 * n + 1], part_at[4 * n + 2])
+            at = _put_point(out, at, _LINE_POINTS, x, y, z, sc, sc8)
+            at = _put_point(out, at, _LINE_POINTS, ant[k, 0], ant[k, 1], ant[k, 2], sc, sc8)
+            u = 0.0  # _sinr_rgb: (1 - u, u, 0.1), alpha 1
+            if math.isfinite(sinr[i]):
+                u = (sinr[i] - lo) / span
+                u = 0.0 if u < 0.0 else u  # Python's max(u, 0.0), then min(u, 1.0) (-0.0 kept)
+                u = 1.0 if u > 1.0 else u
+            c = at
+            out[at] = _LINE_COLOR
+            at += 2
+            at = _put_f64(out, at, _R, 1.0 - u, sc, sc8)
+            at = _put_f64(out, at, _G, u, sc, sc8)
+            at = _put_f64(out, at, _B, 0.1, sc, sc8)
+            at = _put_f64(out, at, _A, 1.0, sc, sc8)
+            at = _close(out, c, at)
+            at = _close(out, s, at)
+        at = _close(out, e, at)
+    return out, end_tf, end_gps, at
+
+
+def _timestamp(sec: int, nsec: int) -> bytes:
+    """A serialized google.protobuf.Timestamp (fields left out when 0)."""
+    return (b"\x08" + _varint(sec) if sec else b"") + (b"\x10" + _varint(nsec) if nsec else b"")
 
 
 class TickEncoder:
-    """Builds the per-tick payloads from message templates made at the first tick (only the changing
-    fields are set per tick); keeps each UAV's last heading (held while hovering)."""
+    """Builds the per-tick payloads from parts serialized at the first tick (only the changing fields are
+    written per tick); keeps each UAV's last heading (held while hovering)."""
 
     def __init__(self, frame: GeoFrame, scene: StaticScene):
         self.frame = frame
         self.scene = scene
-        self.antenna_xyz = scene.antenna_xyz()
+        self.antenna_xyz = np.ascontiguousarray(scene.antenna_xyz(), dtype=np.float64)
         self._n = -1
+        self._to_wgs = frame._to_wgs.transform  # GeoFrame.to_wgs84 without its conversions (float arrays here)
 
     def _templates(self, n: int) -> None:
         self._n = n
         self._yaw = [0.0] * n
-        self._tf = FrameTransforms()
+        parts = []
         for i in range(n):
-            x = self._tf.transforms.add()
+            rgb = PALETTE[i % len(PALETTE)]
+            x = FrameTransforms().transforms.add()
             x.parent_frame_id = WORLD
             x.child_frame_id = uav_frame(i)
-        self._fixes = LocationFixes()
-        for i in range(n):
-            f = self._fixes.fixes.add()
+            parts.append(x.SerializeToString())
+            f = LocationFixes().fixes.add()
             f.frame_id = uav_frame(i)
-            _color(f.color, PALETTE[i % len(PALETTE)])
-        self._uavs = SceneUpdate()
-        self._texts = []
+            _color(f.color, rgb)
+            parts.append(f.SerializeToString())
+            parts.append(SceneEntity(frame_id=WORLD, id=f"links_{i}").SerializeToString())
+            tail = LinePrimitive()
+            _color(tail.color, rgb, 0.8)
+            parts.append(tail.SerializeToString())
+        head = LinePrimitive(type=LinePrimitive.LINE_LIST, thickness=2.0, scale_invariant=True)
+        head.pose.orientation.w = 1.0
+        parts.append(head.SerializeToString())
+        head.thickness = 3.0
+        parts.append(head.SerializeToString())
+        self._parts = np.frombuffer(b"".join(parts), np.uint8)
+        self._part_at = np.cumsum([0] + [len(p) for p in parts], dtype=np.int64)
+        # /scene/uavs: per UAV its entity's fixed fields (all but the timestamp and the label) and the label's
+        # fixed fields (all but the text, its last field)
+        self._ids = [uav_frame(i) for i in range(n)]
+        self._uav_entity = []
         for i in range(n):
-            e = self._uavs.entities.add()
-            e.frame_id = uav_frame(i)
-            e.id = uav_frame(i)
-            e.frame_locked = True
+            e = SceneEntity(frame_id=uav_frame(i), id=uav_frame(i), frame_locked=True)
             rgb = PALETTE[i % len(PALETTE)]
             c = e.cubes.add()
             c.pose.orientation.w = 1.0
@@ -358,27 +542,12 @@ class TickEncoder:
             a.pose.orientation.w = 1.0
             a.shaft_length, a.shaft_diameter, a.head_length, a.head_diameter = 2.5, 0.3, 1.0, 0.8
             _color(a.color, rgb)
-            t = e.texts.add()
-            t.pose.position.z = 3.0
-            t.pose.orientation.w = 1.0
-            t.billboard = True
-            t.font_size = 14.0
-            t.scale_invariant = True
-            _color(t.color, (1.0, 1.0, 1.0))
-            self._texts.append(t)
-        # /scene/links, assembled per tick from serialized parts: each entity's frame and id, each line kind's
-        # fixed fields (before the points) and colour (after them)
-        self._link_entity = [SceneEntity(frame_id=WORLD, id=f"links_{i}").SerializeToString() for i in range(n)]
-        head = LinePrimitive(type=LinePrimitive.LINE_LIST, thickness=2.0, scale_invariant=True)
-        head.pose.orientation.w = 1.0
-        self._device_line = head.SerializeToString()
-        head.thickness = 3.0
-        self._serving_line = head.SerializeToString()
-        self._device_color = []
-        for i in range(n):
-            tail = LinePrimitive()
-            _color(tail.color, PALETTE[i % len(PALETTE)], 0.8)
-            self._device_color.append(tail.SerializeToString())
+            self._uav_entity.append(e.SerializeToString())
+        t = TextPrimitive(billboard=True, font_size=14.0, scale_invariant=True)
+        t.pose.position.z = 3.0
+        t.pose.orientation.w = 1.0
+        _color(t.color, (1.0, 1.0, 1.0))
+        self._label = t.SerializeToString()
 
     def encode(self, tick: TickRecord, ns: int) -> list[tuple[str, bytes]]:
         """(topic, payload) for every per-tick topic, in the order they are written."""
@@ -386,103 +555,55 @@ class TickEncoder:
         if n != self._n:
             self._templates(n)
         sec, nsec = divmod(ns, 1_000_000_000)
-        pos = tick.uav_pos.tolist()
         vel = tick.uav_vel.tolist()
         yaw = self._yaw
+        qz, qw = [], []
+        sin, cos, atan2 = math.sin, math.cos, math.atan2
         for i in range(n):
             vx, vy = vel[i][0], vel[i][1]
             if vx * vx + vy * vy > 0.01:  # > 0.1 m/s horizontally
-                yaw[i] = math.atan2(vy, vx)
-        out: list[tuple[str, bytes]] = []
+                yaw[i] = atan2(vy, vx)
+            qz.append(sin(yaw[i] / 2))
+            qw.append(cos(yaw[i] / 2))
+        stamp = _timestamp(sec, nsec)
+        pos = tick.uav_pos
+        lon, lat = self._to_wgs(pos[:, 0], pos[:, 1])
+        lo, hi = SINR_COLOR_RANGE_DB
+        buf, end_tf, end_gps, end = _tick_messages(
+            np.frombuffer(stamp, np.uint8), self._parts, self._part_at, pos, np.array(qz), np.array(qw),
+            np.atleast_1d(lat), np.atleast_1d(lon), pos[:, 2] + self.frame.alt0_m, tick.gd_xyz, tick.pd_xyz,
+            self.antenna_xyz, tick.link_dev, tick.link_mask, tick.serving_antenna, tick.sinr_ub_db, lo, hi - lo)
+        data = buf[:end].tobytes()
 
-        for i, x in enumerate(self._tf.transforms):
-            x.timestamp.seconds, x.timestamp.nanos = sec, nsec
-            x.translation.x, x.translation.y, x.translation.z = pos[i]
-            x.rotation.z, x.rotation.w = math.sin(yaw[i] / 2), math.cos(yaw[i] / 2)
-        out.append((rt.TF, self._tf.SerializeToString()))
-
-        lon, lat = self.frame.to_wgs84(tick.uav_pos[:, 0], tick.uav_pos[:, 1])
-        lon, lat = np.atleast_1d(lon).tolist(), np.atleast_1d(lat).tolist()
-        alt0 = self.frame.alt0_m
-        for i, f in enumerate(self._fixes.fixes):
-            f.timestamp.seconds, f.timestamp.nanos = sec, nsec
-            f.latitude, f.longitude, f.altitude = lat[i], lon[i], pos[i][2] + alt0
-        out.append((rt.UAV_GPS, self._fixes.SerializeToString()))
-
+        entity_stamp = _len_field(_ENTITY_STAMP, stamp)
         bat = tick.uav_battery_frac.tolist()
         modes = tick.uav_mode.tolist()
-        for i, e in enumerate(self._uavs.entities):
-            e.timestamp.seconds, e.timestamp.nanos = sec, nsec
-            b = bat[i]
-            self._texts[i].text = f"{e.id} {modes[i]} {b * 100:.0f}%" if math.isfinite(b) else f"{e.id} {modes[i]}"
-        out.append((rt.SCENE_UAVS, self._uavs.SerializeToString()))
-
-        out.append((rt.SCENE_LINKS, self._links(tick, sec, nsec)))
-
-        out.append((rt.PD_POINTS, point_cloud(ns, tick.pd_xyz, tick.pd_ids)))
+        uavs = []
+        label, isfinite = self._label, math.isfinite
+        for name, fixed, mode, b in zip(self._ids, self._uav_entity, modes, bat, strict=True):
+            text = (f"{name} {mode} {b * 100:.0f}%" if isfinite(b) else f"{name} {mode}").encode()
+            uavs.append(_len_field(_ENTITY, entity_stamp + fixed + _len_field(
+                _ENTITY_TEXTS, label + _len_field(_TEXT_TEXT, text))))
 
         head = {"timestamp": {"sec": sec, "nsec": nsec}, "t_s": tick.t_s, "step": tick.step}
-        out.append((rt.UAV_STATE, json_exact({**head, "pos_m": tick.uav_pos, "vel_mps": tick.uav_vel,
-                                             "battery_frac": tick.uav_battery_frac, "energy_j": tick.uav_energy_j,
-                                             "mode": modes})))
-        out.append((rt.RADIO_LINKS, json_exact({**head, "serving_antenna": tick.serving_antenna,
-                                               "sinr_ub_db": tick.sinr_ub_db, "link_dev": tick.link_dev,
-                                               "link_mask": tick.link_mask,
-                                               "link_capacity_bps": tick.link_capacity_bps,
-                                               "power_split": tick.power_split})))
-        out.append((rt.RL_STEP, json_exact({**head, "action": tick.action, "r": tick.r, "r_hat": tick.r_hat,
-                                           "qos": tick.qos})))
-        return out
+        return [
+            (rt.TF, data[:end_tf]),
+            (rt.UAV_GPS, data[end_tf:end_gps]),
+            (rt.SCENE_UAVS, b"".join(uavs)),
+            (rt.SCENE_LINKS, data[end_gps:]),
+            (rt.PD_POINTS, point_cloud(ns, tick.pd_xyz, tick.pd_ids)),
+            (rt.UAV_STATE, json_exact({**head, "pos_m": pos, "vel_mps": tick.uav_vel,
+                                       "battery_frac": tick.uav_battery_frac, "energy_j": tick.uav_energy_j,
+                                       "mode": modes})),
+            (rt.RADIO_LINKS, json_exact({**head, "serving_antenna": tick.serving_antenna,
+                                         "sinr_ub_db": tick.sinr_ub_db, "link_dev": tick.link_dev,
+                                         "link_mask": tick.link_mask, "link_capacity_bps": tick.link_capacity_bps,
+                                         "power_split": tick.power_split})),
+            (rt.RL_STEP, json_exact({**head, "action": tick.action, "r": tick.r, "r_hat": tick.r_hat,
+                                     "qos": tick.qos})),
+        ]
 
 
-    def _links(self, tick: TickRecord, sec: int, nsec: int) -> bytes:
-        """/scene/links: per UAV an entity ``links_i`` in ``world`` with a LINE_LIST to its connected devices (UAV
-        colour) and a line to its serving antenna (coloured by SINR), as one SceneUpdate."""
-        pos = tick.uav_pos
-        ant = self.antenna_xyz
-        mask = tick.link_mask
-        serving = tick.serving_antenna
-        has_serving = (serving >= 0) & (serving < len(ant))
-        dev_xyz = np.concatenate([tick.gd_xyz, tick.pd_xyz]) if tick.pd_xyz.size else tick.gd_xyz
-        # every line's points as (UAV, other end) pairs: first the device pairs (row-major: UAV by UAV, slot
-        # order), then the serving-antenna pairs; serialized in one go, cut per line below
-        uav_of = np.nonzero(mask)[0]
-        n_pairs = len(uav_of)
-        pairs = np.empty((n_pairs + int(has_serving.sum()), 2, 3))
-        pairs[:n_pairs, 0] = pos[uav_of]
-        pairs[:n_pairs, 1] = dev_xyz[tick.link_dev[mask]]
-        pairs[n_pairs:, 0] = pos[has_serving]
-        pairs[n_pairs:, 1] = ant[serving[has_serving]]
-        data, at = _point_entries(_LINE_POINTS_TAG, pairs.reshape(-1, 3))
-
-        stamp = SceneEntity()
-        stamp.timestamp.seconds, stamp.timestamp.nanos = sec, nsec
-        stamp_bytes = stamp.SerializeToString()
-        n_dev = mask.sum(axis=1).tolist()
-        sinr = tick.sinr_ub_db.tolist()
-        device_pair, serving_pair = 0, n_pairs
-        entities = []
-        for i, has in enumerate(has_serving.tolist()):
-            lines = b""
-            if n_dev[i]:
-                end = device_pair + n_dev[i]
-                lines += _len_field(_ENTITY_LINES_TAG, self._device_line + data[at[2 * device_pair]:at[2 * end]]
-                                    + self._device_color[i])
-                device_pair = end
-            if has:
-                r, g, b = _sinr_rgb(sinr[i])
-                lines += _len_field(_ENTITY_LINES_TAG, self._serving_line
-                                    + data[at[2 * serving_pair]:at[2 * serving_pair + 2]]
-                                    + _len_field(_LINE_COLOR_TAG, Color(r=r, g=g, b=b, a=1.0).SerializeToString()))
-                serving_pair += 1
-            entities.append(_len_field(_UPDATE_ENTITIES_TAG, stamp_bytes + self._link_entity[i] + lines))
-        return b"".join(entities)
-
-
-_LINE_POINTS_TAG = _tag(LinePrimitive, "points")
-_LINE_COLOR_TAG = _tag(LinePrimitive, "color")
-_ENTITY_LINES_TAG = _tag(SceneEntity, "lines")
-_UPDATE_ENTITIES_TAG = _tag(SceneUpdate, "entities")
 
 
 def mavlink_msgid(raw: bytes) -> int:
@@ -495,8 +616,26 @@ def mavlink_msgid(raw: bytes) -> int:
 
 
 def mavlink_json(ns: int, t_s: float, sysid: int, raw: bytes) -> bytes:
+    """The JSON message of one MAVLink frame (``MavlinkFrame`` schema)."""
     return json_bytes({"timestamp": _time(ns), "t_s": t_s, "sysid": sysid, "msgid": mavlink_msgid(raw),
                        "len": len(raw), "data": base64.b64encode(raw).decode("ascii")})
+
+
+def mavlink_jsons(ns: int, t_s: float, frames: list[tuple[Any, int, bytes]]) -> list[bytes]:
+    """``mavlink_json(ns, t_s, sysid, raw)`` of each (topic, sysid, raw): the bytes orjson gives, formatted around
+    the shared head (time as orjson writes it), base64 and the integers."""
+    sec, nsec = divmod(ns, 1_000_000_000)
+    head = b'{"timestamp":{"sec":%d,"nsec":%d},"t_s":%s,"sysid":' % (sec, nsec, orjson.dumps(t_s, option=_JSON_OPTS))
+    b64 = base64.b64encode
+    out = []
+    for _, sysid, raw in frames:
+        if sysid.__class__ is int and 0 <= sysid < 1 << 63 and raw.__class__ is bytes:
+            msgid = (raw[7] | raw[8] << 8 | raw[9] << 16 if len(raw) >= 10 and raw[0] == 0xFD else
+                     raw[5] if len(raw) >= 6 and raw[0] == 0xFE else -1)  # mavlink_msgid
+            out.append(b'%s%d,"msgid":%d,"len":%d,"data":"%s"}' % (head, sysid, msgid, len(raw), b64(raw)))
+        else:  # (what orjson makes of other integers)
+            out.append(mavlink_json(ns, t_s, sysid, raw))
+    return out
 
 
 def log_message(ns: int, text: str, level: int, name: str) -> bytes:
@@ -510,4 +649,5 @@ def log_message(ns: int, text: str, level: int, name: str) -> bytes:
 
 __all__ = ["PALETTE", "POINT_DTYPE", "PROTOBUF_TYPES", "Restamper", "TickEncoder", "WORLD",
            "decode_point_cloud", "file_descriptor_set", "json_bytes", "json_exact", "log_message", "mavlink_json",
-           "mavlink_msgid", "point_cloud", "restamp", "restore_nonfinite", "static_scene_update", "uav_frame"]
+           "mavlink_jsons", "mavlink_msgid", "point_cloud", "restamp", "restore_nonfinite", "static_scene_update",
+           "uav_frame"]

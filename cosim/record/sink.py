@@ -11,6 +11,8 @@ nothing the recorder has checked already (shapes, time order, antenna indices).
 
 from __future__ import annotations
 
+import itertools
+import math
 import operator
 import os
 import struct
@@ -121,7 +123,7 @@ class _Writer(Writer):
         cb.message_end_time = max(cb.message_end_time, log_time)
         index = cb.message_indices.get(channel_id)
         if index is None:
-            index = cb.message_indices[channel_id] = MessageIndex(channel_id=channel_id, records=[])
+            index = cb.message_indices[channel_id] = _MessageIndex(channel_id=channel_id, records=[])
         buf = cb.record_writer._buffer  # replaced whenever a chunk closes
         index.records.append((log_time, buf.tell()))
         cb.num_messages += 1
@@ -129,6 +131,49 @@ class _Writer(Writer):
         buf.write(data)
         if buf.tell() > self._limit:
             self._Writer__maybe_finalize_chunk()
+
+    def add_messages(self, log_time: int, messages: list[tuple[int, bytes, int]]) -> None:
+        """``add_message(channel_id, log_time, data, log_time, sequence)`` for each (channel_id, data, sequence), in
+        order: the same bytes, with the statistics updated once and the records written in one go, unless the
+        chunk would close within them (then one by one, so that it closes where it would)."""
+        if not messages:
+            return
+        cb = self._chunk
+        buf = cb.record_writer._buffer if self._fast else None
+        if buf is None or buf.tell() + sum(31 + len(m[1]) for m in messages) > self._limit:
+            for cid, data, seq in messages:
+                self.add_message(cid, log_time, data, log_time, seq)
+            return
+        st = self._stats
+        k = len(messages)
+        st.message_start_time = log_time if st.message_count == 0 else min(log_time, st.message_start_time)
+        st.message_end_time = max(log_time, st.message_end_time)
+        st.message_count += k
+        cb.message_start_time = log_time if cb.num_messages == 0 else min(cb.message_start_time, log_time)
+        cb.message_end_time = max(cb.message_end_time, log_time)
+        cb.num_messages += k
+        counts, indices, pack, op = st.channel_message_counts, cb.message_indices, self._MESSAGE.pack, Opcode.MESSAGE
+        at = buf.tell()
+        out = []
+        for cid, data, seq in messages:
+            counts[cid] += 1
+            index = indices.get(cid)
+            if index is None:
+                index = indices[cid] = _MessageIndex(channel_id=cid, records=[])
+            index.records.append((log_time, at))
+            out.append(pack(op, 22 + len(data), cid, seq, log_time, log_time))
+            out.append(data)
+            at += 31 + len(data)
+        buf.write(b"".join(out))
+
+
+class _MessageIndex(MessageIndex):
+    """mcap's ``MessageIndex``, written in one ``struct.pack`` (the same record)."""
+
+    def write(self, stream: Any) -> None:
+        k = len(self.records)
+        stream.write(struct.pack(f"<BQHI{2 * k}Q", Opcode.MESSAGE_INDEX, 6 + 16 * k, self.channel_id, 16 * k,
+                                 *itertools.chain.from_iterable(self.records)))
 
 
 class FileSink:
@@ -147,6 +192,8 @@ class FileSink:
         self.mirror: Callable[[str, int, bytes], None] | None = None
         self._next_static_ns = -1
         self._last_gd: np.ndarray | None = None
+        self._last_gd_bytes = b""
+        self._last_gd_nan = False
         self._seq: dict[int, int] = {}
         self._ticks = 0
         self._encoder = fx.TickEncoder(frame, static)
@@ -176,25 +223,59 @@ class FileSink:
         if self.mirror is not None:
             self.mirror(topic, ns, data)
 
+    def _add_all(self, ns: int, messages: list[tuple[str, bytes, int | None]]) -> None:
+        """``_add(topic, ns, data, sequence)`` for each (topic, data, sequence), in one ``add_messages``."""
+        channels, seqs = self._channels, self._seq
+        batch = []
+        for topic, data, seq in messages:
+            cid = channels[topic]
+            if seq is None:
+                seq = seqs.get(cid, 0)
+                seqs[cid] = seq + 1
+            batch.append((cid, data, seq))
+        self._writer.add_messages(ns, batch)
+        if self.mirror is not None:
+            for topic, data, _ in messages:
+                self.mirror(topic, ns, data)
+
     def tick(self, tk: TickRecord, ns: int) -> None:
         """One normalized, checked tick at log time ``ns``: /scene/static and the GDs when due, then the tick
         topics (sequence = ticks written before)."""
         payloads = self._encoder.encode(tk, ns)
+        out: list[tuple[str, bytes, int | None]] = []
         due = ns >= self._next_static_ns
         if due:
             if self._static_msg is None:
                 self._static_msg = fx.Restamper(fx.static_scene_update(ns, self.static))
-            self._add(rt.SCENE_STATIC, ns, self._static_msg.bytes(ns))
+            out.append((rt.SCENE_STATIC, self._static_msg.bytes(ns), None))
             self._next_static_ns = ns + ns_of(self.static_period_s) if self.static_period_s > 0 else 2**63
-        if due or self._last_gd is None or not np.array_equal(self._last_gd, tk.gd_xyz):
-            self._add(rt.GD_POINTS, ns, fx.point_cloud(ns, tk.gd_xyz, np.arange(len(tk.gd_xyz))))
-            self._last_gd = tk.gd_xyz.copy()  # the caller may reuse its array
-        for topic, data in payloads:
-            self._add(topic, ns, data, sequence=self._ticks)
+        gd = tk.gd_xyz
+        if due or not self._same_gd(gd):
+            out.append((rt.GD_POINTS, fx.point_cloud(ns, gd, np.arange(len(gd))), None))
+            self._last_gd = gd.copy()  # the caller may reuse its array
+            self._last_gd_bytes = gd.tobytes()
+            self._last_gd_nan = bool(np.isnan(gd).any())
+        seq = self._ticks
+        out += [(topic, data, seq) for topic, data in payloads]
+        self._add_all(ns, out)
         self._ticks += 1
+
+    def _same_gd(self, gd: np.ndarray) -> bool:
+        """``np.array_equal(last GDs, gd)``, by their bytes when those are equal (most ticks)."""
+        last = self._last_gd
+        if last is None:
+            return False
+        if gd.shape == last.shape and gd.dtype == last.dtype and gd.tobytes() == self._last_gd_bytes:
+            return not self._last_gd_nan  # equal bits: equal values, unless a NaN
+        return bool(np.array_equal(last, gd))
 
     def mavlink(self, ns: int, t_s: float, topic: str, sysid: int, raw: bytes) -> None:
         self._add(topic, ns, fx.mavlink_json(ns, t_s, sysid, raw))
+
+    def mavlink_frames(self, ns: int, t_s: float, frames: list[tuple[str, int, bytes]]) -> None:
+        """``mavlink(ns, t_s, topic, sysid, raw)`` for each (topic, sysid, raw), in order."""
+        self._add_all(ns, [(topic, data, None) for (topic, _, _), data in
+                           zip(frames, fx.mavlink_jsons(ns, t_s, frames), strict=True)])
 
     def log(self, ns: int, text: str, level: int, name: str) -> None:
         self._add(rt.LOG, ns, fx.log_message(ns, text, level, name))
@@ -275,17 +356,31 @@ def pack_trusted_tick(tk: TickRecord) -> tuple[float, tuple, list[Any], int]:
     return t_s, (t_s, int(tk.step), modes, layout), bufs, total
 
 
+#: layout -> [(field, dtype, shape, offset)] (``unpack_tick``'s; a run has a few layouts, one per pedestrian count)
+_PLANS: dict[tuple, list[tuple[str, np.dtype, tuple, int]]] = {}
+
+
+def _plan(layout: tuple) -> list[tuple[str, np.dtype, tuple, int]]:
+    plan = []
+    at = 0
+    for name, (dtype, shape) in zip(_ARRAY_FIELDS, layout, strict=True):
+        dt = np.dtype(dtype)
+        plan.append((name, dt, tuple(shape), at))
+        at += -(-math.prod(shape) * dt.itemsize // 8) * 8
+    if len(_PLANS) >= 256:
+        _PLANS.clear()
+    _PLANS[layout] = plan
+    return plan
+
+
 def unpack_tick(meta: tuple, raw: bytes) -> TickRecord:
     """The tick :func:`pack_tick` packed, from its meta and the concatenated buffers (the arrays are read-only
     views of ``raw``)."""
     t_s, step, modes, layout = meta
-    arrays = {}
-    at = 0
-    for name, (dtype, shape) in zip(_ARRAY_FIELDS, layout, strict=True):
-        dt = np.dtype(dtype)
-        count = int(np.prod(shape, dtype=np.int64))
-        arrays[name] = np.frombuffer(raw, dt, count, at).reshape(shape)
-        at += -(-count * dt.itemsize // 8) * 8
+    layout = tuple(layout)
+    plan = _PLANS.get(layout) or _plan(layout)
+    nd = np.ndarray
+    arrays = {name: nd(shape, dt, raw, at) for name, dt, shape, at in plan}
     return TickRecord(t_s=t_s, step=step, uav_mode=np.array(modes, dtype=object).reshape(-1), **arrays)
 
 

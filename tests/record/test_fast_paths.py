@@ -5,16 +5,18 @@ from __future__ import annotations
 import io
 import random
 
+import dataclasses
+
 import numpy as np
-from foxglove_schemas_protobuf.LinePrimitive_pb2 import LinePrimitive
-from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud
-from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from mcap.writer import CompressionType, Writer
 
 from cosim.record import encode as fx
-from cosim.record.sink import _Writer
+from cosim.record.sink import _Writer, pack_tick, unpack_tick
 from cosim.record.synthetic import synthetic_scene, synthetic_ticks
+from cosim.record.types import TickRecord
 from cosim.world.geo import GeoFrame
+
+from .reference_encode import ReferenceTickEncoder, cloud_reference, links_reference, mavlink_json_reference
 
 
 def _write(cls: type, compression: CompressionType, chunk_size: int) -> bytes:
@@ -32,57 +34,35 @@ def _write(cls: type, compression: CompressionType, chunk_size: int) -> bytes:
     return out.getvalue()
 
 
+def _write_batches(compression: CompressionType, chunk_size: int) -> bytes:
+    """``_write``'s messages, those of one log time through one ``add_messages``."""
+    rng = random.Random(3)
+    out = io.BytesIO()
+    w = _Writer(out, chunk_size=chunk_size, compression=compression)
+    w.start(profile="", library="test")
+    sid = w.register_schema("s", "jsonschema", b"{}")
+    channels = [w.register_channel(f"/t{i}", "json", sid) for i in range(4)]
+    t = 0
+    batch: list[tuple[int, bytes, int]] = []
+    for k in range(3000):
+        step = rng.randrange(3)
+        if step and batch:
+            w.add_messages(t, batch)
+            batch = []
+        t += step
+        batch.append((rng.choice(channels), rng.randbytes(rng.randrange(80)), k))
+    w.add_messages(t, batch)
+    w.add_messages(t, [])
+    w.finish()
+    return out.getvalue()
+
+
 def test_writer_is_byte_identical_to_mcap() -> None:
     for compression in (CompressionType.ZSTD, CompressionType.NONE):
-        for chunk_size in (1 << 20, 2048):
-            assert _write(_Writer, compression, chunk_size) == _write(Writer, compression, chunk_size)
-
-
-def _links_reference(tick, ns: int, antenna_xyz: np.ndarray) -> bytes:
-    """/scene/links built field by field with the protobuf classes (the encoder's former code)."""
-    sec, nsec = divmod(ns, 1_000_000_000)
-    links = SceneUpdate()
-    dev_xyz = np.concatenate([tick.gd_xyz, tick.pd_xyz]) if tick.pd_xyz.size else tick.gd_xyz
-    for i in range(tick.uav_pos.shape[0]):
-        e = links.entities.add()
-        e.timestamp.seconds, e.timestamp.nanos = sec, nsec
-        e.frame_id = fx.WORLD
-        e.id = f"links_{i}"
-        px, py, pz = tick.uav_pos[i].tolist()
-        devs = dev_xyz[tick.link_dev[i][tick.link_mask[i]]].tolist()
-        if devs:
-            ln = e.lines.add(type=LinePrimitive.LINE_LIST, thickness=2.0, scale_invariant=True)
-            ln.pose.orientation.w = 1.0
-            fx._color(ln.color, fx.PALETTE[i % len(fx.PALETTE)], 0.8)
-            for dx, dy, dz in devs:
-                ln.points.add(x=px, y=py, z=pz)
-                ln.points.add(x=dx, y=dy, z=dz)
-        k = int(tick.serving_antenna[i])
-        if 0 <= k < len(antenna_xyz):
-            ln = e.lines.add(type=LinePrimitive.LINE_LIST, thickness=3.0, scale_invariant=True)
-            ln.pose.orientation.w = 1.0
-            fx._color(ln.color, fx._sinr_rgb(float(tick.sinr_ub_db[i])))
-            ax, ay, az = antenna_xyz[k].tolist()
-            ln.points.add(x=px, y=py, z=pz)
-            ln.points.add(x=ax, y=ay, z=az)
-    return links.SerializeToString()
-
-
-def _cloud_reference(ns: int, xyz: np.ndarray, ids: np.ndarray) -> bytes:
-    pc = PointCloud()
-    fx._stamp(pc.timestamp, ns)
-    pc.frame_id = fx.WORLD
-    pc.pose.orientation.w = 1.0
-    pc.point_stride = fx.POINT_DTYPE.itemsize
-    for name, off, typ in (("x", 0, 8), ("y", 8, 8), ("z", 16, 8), ("id", 24, 5)):
-        f = pc.fields.add()
-        f.name, f.offset, f.type = name, off, typ
-    buf = np.empty(len(xyz), fx.POINT_DTYPE)
-    if len(xyz):
-        buf["x"], buf["y"], buf["z"] = xyz[:, 0], xyz[:, 1], xyz[:, 2]
-        buf["id"] = ids
-    pc.data = buf.tobytes()
-    return pc.SerializeToString()
+        for chunk_size in (1 << 20, 2048, 100):
+            ref = _write(Writer, compression, chunk_size)
+            assert _write(_Writer, compression, chunk_size) == ref
+            assert _write_batches(compression, chunk_size) == ref
 
 
 def test_assembled_protobuf_matches_the_serializer() -> None:
@@ -101,11 +81,11 @@ def test_assembled_protobuf_matches_the_serializer() -> None:
     for tick in ticks:
         ns = round(tick.t_s * 1e9)
         got = dict(enc.encode(tick, ns))
-        assert got["/scene/links"] == _links_reference(tick, ns, enc.antenna_xyz)
-        assert got["/pedestrians/points"] == _cloud_reference(ns, tick.pd_xyz, tick.pd_ids)
+        assert got["/scene/links"] == links_reference(tick, ns, enc.antenna_xyz)
+        assert got["/pedestrians/points"] == cloud_reference(ns, tick.pd_xyz, tick.pd_ids)
         assert fx.point_cloud(ns, tick.gd_xyz, np.arange(len(tick.gd_xyz))) == \
-            _cloud_reference(ns, tick.gd_xyz, np.arange(len(tick.gd_xyz)))
-    assert fx.point_cloud(0, np.zeros((0, 3)), np.zeros(0, np.int64)) == _cloud_reference(0, np.zeros((0, 3)),
+            cloud_reference(ns, tick.gd_xyz, np.arange(len(tick.gd_xyz)))
+    assert fx.point_cloud(0, np.zeros((0, 3)), np.zeros(0, np.int64)) == cloud_reference(0, np.zeros((0, 3)),
                                                                                           np.zeros(0, np.int64))
 
 
@@ -115,3 +95,61 @@ def test_restamper_matches_restamp() -> None:
     fast = fx.Restamper(su)
     for ns in (0, 1, 999_999_999, 10_000_000_000, 123_456_789_012):
         assert fast.bytes(ns) == fx.restamp(su, ns)
+
+
+def _varied_ticks() -> list[TickRecord]:
+    """Ticks that reach the encoder's corners: no pedestrians, NaN/inf/-0.0/+0.0 values, no links (m = 0), no
+    serving antenna, long link lines (lengths > 127 bytes), the UAV count and the shapes changing between ticks,
+    times 0 and whole seconds."""
+    scene = synthetic_scene(n_uav=4, n_gd=20, n_building=10).normalized()
+    out = [t.normalized() for t in synthetic_ticks(6, scene, n_pd=15, m=5)]
+    t = out[1]
+    t.uav_pos[0] = [0.0, -0.0, np.nan]
+    t.uav_vel[1] = [np.inf, -np.inf, 0.0]
+    t.gd_xyz = t.gd_xyz.copy()
+    t.gd_xyz[0] = [0.0, -0.0, 0.0]
+    t.sinr_ub_db[:] = [np.nan, -5.0, 20.0, -0.0]
+    t.uav_battery_frac[:] = [np.nan, 0.125, -np.inf, 0.005]
+    out[2].link_mask[:] = False
+    out[2].serving_antenna[:] = -1
+    out += [t.normalized() for t in synthetic_ticks(3, scene, n_pd=0, m=5, t0_s=6.0)]
+    out += [t.normalized() for t in synthetic_ticks(3, scene, n_pd=7, m=0, t0_s=9.0)]
+    out += [t.normalized() for t in synthetic_ticks(3, scene, n_pd=30, m=24, t0_s=12.0)]
+    small = synthetic_scene(n_uav=2, n_gd=3, n_building=2).normalized()
+    out += [dataclasses.replace(t.normalized(), t_s=15.0 + k) for k, t in enumerate(synthetic_ticks(3, small))]
+    out[0].t_s = 0.0
+    out[3].t_s = 2.5e-9
+    return out
+
+
+def test_tick_encoder_matches_the_reference() -> None:
+    """Every per-tick payload is the bytes of the straightforward encoder (protobuf classes, one dict per JSON
+    message), also across shape and UAV-count changes and at the edges of proto3's zero rules."""
+    scene = synthetic_scene(n_uav=4, n_gd=20, n_building=10).normalized()
+    frame = GeoFrame(52.52, 13.405, 34.0)
+    fast, ref = fx.TickEncoder(frame, scene), ReferenceTickEncoder(frame, scene)
+    for tick in _varied_ticks():
+        ns = round(tick.t_s * 1e9)
+        for got, want in zip(fast.encode(tick, ns), ref.encode(tick, ns), strict=True):
+            assert got == want, got[0]
+        # the writer process's ticks: read-only views of the received bytes
+        meta, bufs = pack_tick(tick)
+        back = unpack_tick(meta, b"".join(bytes(b) for b in bufs))
+        assert not back.uav_pos.flags.writeable and back.equals(tick)
+        for got, want in zip(fast.encode(back, ns + 1), ref.encode(back, ns + 1), strict=True):
+            assert got == want, got[0]
+
+
+def test_mavlink_json_matches_the_reference() -> None:
+    rng = random.Random(5)
+    frames = [("/mavlink/to_uav", 1, bytes([0xFD, 9, 0, 0, 3, 1, 1, 0x12, 0x34, 0x05]) + bytes(11)),
+              ("/mavlink/from_uav", 255, bytes([0xFE, 9, 0, 1, 1, 30]) + bytes(11)), ("/mavlink/to_uav", 0, b""),
+              ("/mavlink/to_uav", 7, b"\xfd\x01"), ("/mavlink/to_uav", 2**63 - 1, b"\xfe" * 5),
+              ("/mavlink/to_uav", 2**63, b"x"), ("/mavlink/to_uav", 2**64 - 1, b"y"), ("/mavlink/to_uav", -3, b"z"),
+              ("/mavlink/to_uav", True, b"w")]
+    frames += [("/mavlink/from_uav", rng.randrange(256), rng.randbytes(rng.randrange(300))) for _ in range(50)]
+    for ns, t_s in ((0, 0.0), (1_500_000_000, 1.5), (123_456_789_012, 123.456789012), (10**16, 1e7),
+                    (5, 5e-9), (2**62, 2**62 / 1e9)):
+        got = fx.mavlink_jsons(ns, t_s, frames)
+        assert got == [mavlink_json_reference(ns, t_s, sysid, raw) for _, sysid, raw in frames]
+        assert [fx.mavlink_json(ns, t_s, sysid, raw) for _, sysid, raw in frames] == got
