@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import random
-
-import dataclasses
 
 import numpy as np
 from mcap.writer import CompressionType, Writer
