@@ -25,13 +25,14 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
+import numba
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from cosim.errors import CosimError
 from cosim.mavlink import px4
 from cosim.mavlink.policy import POLICY_COMPID, POLICY_SYSID, POLICY_TRANSPORT, PolicyLink
-from cosim.mavlink.px4 import Mode
+from cosim.mavlink.px4 import PX4_NAMES, Mode
 from cosim.mavlink.signing import Signing, signing_timestamp_now
 from cosim.mavlink.transport import Address, Endpoint, InProcTransport, Transport, UdpTransport
 from cosim.mavlink.vehicle import ACCEPTED, DENIED, Command, Control, FleetState, Source, Vehicle
@@ -94,6 +95,33 @@ def _rates(rates: dict[str, float] | None) -> dict[str, float]:
                              field="mavlink.rates")
         out[name] = hz
     return out
+
+
+#: below this horizontal speed (m/s) the heading stays as it was (``publish_state``'s course)
+_HEADING_MIN_SPEED = 0.3
+
+
+@numba.njit(cache=True)
+def _state_in(pos: np.ndarray, vel: np.ndarray, bat: np.ndarray, ground: np.ndarray, heading: np.ndarray,
+              course: bool, min_speed: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
+    """``publish_state``'s copies of the env's state, the finiteness checks and, with ``course``, the heading from
+    the horizontal velocity (compass: 0 north, clockwise) of the UAVs faster than ``min_speed``, else as it was.
+    The last value: 0, or which input has a non-finite value (1 pos, 2 vel, 3 battery, 4 ground, 5 heading)."""
+    n = pos.shape[0]
+    p = pos.copy()
+    v = vel.copy()
+    b = bat.copy()
+    g = ground.copy()
+    h = heading.copy()
+    for k, a in enumerate((p.ravel(), v.ravel(), b, g, h)):
+        for x in a:
+            if not np.isfinite(x):
+                return p, v, b, g, h, k + 1
+    if course:
+        for i in range(n):
+            if math.hypot(v[i, 0], v[i, 1]) > min_speed:
+                h[i] = math.atan2(v[i, 0], v[i, 1])
+    return p, v, b, g, h, 0
 
 
 class Fleet:
@@ -240,55 +268,57 @@ class Fleet:
         """
         st = self.state
         n = self.n
-        pos = np.array(pos_enu, dtype=float).reshape(n, 3)  # copies: the state keeps its own
-        vel = np.array(vel_enu, dtype=float).reshape(n, 3)
-        bat = np.array(battery_frac, dtype=float).reshape(n)
-        extra = {}
-        for name, arr in (("battery_voltage_v", battery_voltage_v), ("ground_z_m", ground_z_m),
-                          ("heading_rad", heading_rad)):
-            if arr is not None:
-                extra[name] = np.array(arr, dtype=float).reshape(n)
         if not (math.isfinite(t_sim_s) and t_sim_s >= 0):
             raise ValueError("publish_state: non-finite state or negative time")
-        # one finite sum over all arrays says every value is finite; else (or if a sum overflowed) look at each
-        add = np.add.reduce
-        if not math.isfinite(float(add(pos, None)) + float(add(vel, None)) + float(add(bat, None))
-                             + sum(float(add(a, None)) for a in extra.values())):
-            if not (all_finite(pos) and all_finite(vel) and all_finite(bat)):
-                raise ValueError("publish_state: non-finite state or negative time")
-            for name, a in extra.items():
-                if not all_finite(a):
-                    raise ValueError(f"publish_state: non-finite {name}")
+        asf = np.asarray
+        pos, vel, bat = asf(pos_enu, float).reshape(n, 3), asf(vel_enu, float).reshape(n, 3), asf(battery_frac, float)
+        # copies (the state keeps its own), the finiteness check and the course, in one compiled pass
+        ground = st.ground_z if ground_z_m is None else asf(ground_z_m, float).reshape(n)
+        heading = st.heading if heading_rad is None else asf(heading_rad, float).reshape(n)
+        out = _state_in(pos, vel, bat.reshape(n), ground, heading, heading_rad is None, _HEADING_MIN_SPEED)
+        bad = out[5]
+        if bad:
+            if bad == 4:
+                raise ValueError("publish_state: non-finite ground_z_m")
+            if bad == 5:
+                raise ValueError("publish_state: non-finite heading_rad")
+            raise ValueError("publish_state: non-finite state or negative time")
+        voltage = None
+        if battery_voltage_v is not None:
+            voltage = np.array(battery_voltage_v, dtype=float).reshape(n)
+            if not all_finite(voltage):
+                raise ValueError("publish_state: non-finite battery_voltage_v")
         if st.have_state and t_sim_s > st.t_sim:
             st.dt_last = float(t_sim_s) - st.t_sim
         st.t_sim = float(t_sim_s)
-        st.pos = pos
-        st.vel = vel
-        st.battery = bat
-        st.voltage = extra.get("battery_voltage_v")  # None: default_voltage(bat), when telemetry asks
-        if "ground_z_m" in extra:
-            st.ground_z = extra["ground_z_m"]
-        if "heading_rad" in extra:
-            st.heading = extra["heading_rad"]
-        else:
-            vx, vy = vel[:, 0], vel[:, 1]
-            moving = np.hypot(vx, vy) > 0.3
-            if moving.any():
-                st.heading = np.where(moving, np.arctan2(vx, vy), st.heading)
+        st.pos, st.vel, st.battery = out[0], out[1], out[2]
+        st.voltage = voltage  # None: default_voltage(bat), when telemetry asks
+        if ground_z_m is not None:
+            st.ground_z = out[3]
+        st.heading = out[4]
         st.have_state = True
         st.invalidate()
 
     def commands(self) -> FleetCommands:
         """Per UAV: the velocity its mode asks for (ENU), who controls it, the latest power split."""
-        vehicles = self.vehicles
         names = self._owner_names
+        have_state = self.state.have_state
+        offboard, control_policy = Mode.OFFBOARD, Control.POLICY
         vels, ctrl, armed, modes, owners = [], [], [], [], []
-        for v in vehicles:  # one pass over the vehicles
-            vels.append(v.command_velocity())
-            ctrl.append(v.control)
-            armed.append(v.armed)
-            modes.append(v.mode.px4_name)
-            o = v.owner
+        for v in self.vehicles:  # one pass over the vehicles
+            o, mode = v.owner, v.mode
+            if v.armed and mode is offboard and o is not None and o == v.policy:  # the policy flies it (most ticks)
+                sp = v.setpoints.get(o)
+                # (``Vehicle.command_velocity``: the policy's velocity as stored, the env limits it)
+                vels.append(sp.vel_enu if have_state and sp is not None and sp.pos_enu is None
+                            else v.command_velocity())
+                ctrl.append(control_policy)
+                armed.append(True)
+            else:
+                vels.append(v.command_velocity())
+                ctrl.append(v.control)
+                armed.append(v.armed)
+            modes.append(PX4_NAMES[mode])
             if o is None:
                 owners.append(None)
             else:
@@ -296,11 +326,12 @@ class Fleet:
                 if name is None:
                     name = names[o] = str(o)
                 owners.append(name)
-        split = (np.array([v.power_split for v in vehicles], dtype=float) if self.state.n_power
-                 else np.zeros((self.n, 0)))
-        policy = Control.POLICY
-        return FleetCommands(self.state.t_sim, np.array(vels, dtype=float).reshape(self.n, 3), split, tuple(ctrl),
-                             np.array([c is policy for c in ctrl]), np.array(armed), tuple(modes), tuple(owners))
+        n = self.n
+        split = (np.array([v.power_split for v in self.vehicles], dtype=float) if self.state.n_power
+                 else np.zeros((n, 0)))
+        return FleetCommands(self.state.t_sim, np.array(vels, dtype=float).reshape(n, 3), split, tuple(ctrl),
+                             np.array([c is control_policy for c in ctrl]), np.array(armed), tuple(modes),
+                             tuple(owners))
 
     @property
     def stats(self) -> dict[str, dict[str, int]]:

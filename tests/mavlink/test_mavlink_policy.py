@@ -293,3 +293,77 @@ def test_a_large_fleet_gets_datagrams_the_parser_takes() -> None:
         c = f.commands()
         assert np.array_equal(c.vel_enu, f32(vel)) and np.array_equal(c.power_split, split)
         assert f.stats["policy"]["overflow"] == 0 and f.stats["policy"]["rx_frames"] >= 2 * n
+
+
+def test_commands_report_what_each_vehicle_says() -> None:
+    """``Fleet.commands`` (one pass, the policy-flown case inline) agrees with each vehicle's own accessors in every
+    state a vehicle can be in: policy offboard, an outside offboard owner, a policy position setpoint, hold,
+    takeoff, land, disarmed."""
+    from cosim.mavlink.px4 import Mode
+    from cosim.mavlink.vehicle import Setpoint, Source
+
+    f, link = start(n_power=2, n=3)
+    with f:
+        rng = np.random.default_rng(5)
+        gcs = Source("gcs", 255, 190)
+        for k in range(1, 40):
+            f.publish_state(k * 0.5, f.state.home + [0, 0, 10 + k], rng.normal(size=(3, 3)), np.ones(3))
+            link.send_actions(rng.normal(size=(3, 3)), rng.random((3, 2)))
+            f.poll()
+            v = f.vehicles[k % 3]
+            case = k % 7
+            if case == 1:
+                v.setpoints[gcs] = Setpoint(gcs, 0.0, 999, np.ones(3), None, None)
+                v.owner = gcs
+            elif case == 2:
+                sp = v.setpoints[v.policy]
+                v.setpoints[v.policy] = Setpoint(sp.source, sp.t, sp.seq, sp.vel_enu, np.zeros(3), None)
+            elif case in (3, 4, 5):
+                v.mode = (Mode.HOLD, Mode.TAKEOFF, Mode.LAND)[case - 3]
+                v.owner = None
+                v.takeoff_z = 50.0
+            elif case == 6:
+                v.armed = False
+            c = f.commands()
+            for i, veh in enumerate(f.vehicles):
+                assert np.array_equal(c.vel_enu[i], veh.velocity_enu())
+                assert c.controller[i] is veh.control
+                assert c.policy[i] == (veh.control is Control.POLICY)
+                assert c.armed[i] == veh.armed and c.mode[i] == veh.mode.px4_name
+                assert c.owner[i] == (None if veh.owner is None else str(veh.owner))
+                assert np.array_equal(c.power_split[i], veh.power_split)
+            assert set(c.controller) - {Control.POLICY} or k % 7 in (0, 2)  # (2: still the policy, a position)
+            link.engage()  # back to policy OFFBOARD for the next case
+
+
+def test_publish_state_copies_checks_and_takes_the_course() -> None:
+    f = make_fleet(3, clock=Clock())
+    with f:
+        rng = np.random.default_rng(9)
+        heading = f.state.heading.copy()
+        for k in range(1, 30):
+            pos, vel = rng.normal(size=(3, 3)) * 100, rng.normal(size=(3, 3)) * rng.choice([0.1, 1.0, 5.0])
+            bat, ground = rng.random(3), rng.normal(size=3)
+            f.publish_state(k * 0.5, pos, vel, bat, ground_z_m=ground)
+            st = f.state
+            moving = np.hypot(vel[:, 0], vel[:, 1]) > 0.3
+            heading = np.where(moving, np.arctan2(vel[:, 0], vel[:, 1]), heading)
+            np.testing.assert_allclose(st.heading, heading, rtol=0, atol=1e-15)
+            heading = st.heading.copy()
+            for mine, theirs in ((st.pos, pos), (st.vel, vel), (st.battery, bat), (st.ground_z, ground)):
+                assert np.array_equal(mine, theirs) and not np.shares_memory(mine, theirs)
+            assert st.t_sim == k * 0.5 and st.dt_last == 0.5 or k == 1
+        given = np.array([0.1, 0.2, 0.3])
+        f.publish_state(20.0, pos, vel * 10, bat, heading_rad=given)
+        assert np.array_equal(f.state.heading, given)
+        for kw, what in (({"pos_enu": np.full((3, 3), np.nan)}, "state"),
+                         ({"vel_enu": np.full((3, 3), np.inf)}, "state"),
+                         ({"battery_frac": np.array([1.0, np.nan, 1.0])}, "state"),
+                         ({"ground_z_m": np.array([0.0, 0.0, np.nan])}, "ground_z_m"),
+                         ({"heading_rad": np.array([np.nan, 0.0, 0.0])}, "heading_rad"),
+                         ({"battery_voltage_v": np.array([np.nan, 0.0, 0.0])}, "battery_voltage_v")):
+            args = {"pos_enu": pos, "vel_enu": vel, "battery_frac": bat, **kw}
+            before = f.state.pos.copy()
+            with pytest.raises(ValueError, match=what):
+                f.publish_state(21.0, **args)
+            assert np.array_equal(f.state.pos, before) and f.state.t_sim == 20.0  # nothing taken from a bad state
