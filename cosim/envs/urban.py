@@ -300,11 +300,12 @@ class UrbanEnv(ParallelEnv):
         if not self.agents:
             raise ActionError("apply() called on a finished episode: call reset() first")
         vel = np.asarray(vel_enu, float).reshape(self.n_uav, 3)
-        if not np.isfinite(vel).all():
+        mask = self.radio_tick.connected_mask
+        split = np.asarray(split, float).reshape(mask.shape)
+        # ``_apply_inputs_reference``'s clip, mask and NaN handling in one compiled pass
+        vel, s, ok = _apply_inputs(vel, split, self.alive, mask, *self.velocity_limits())
+        if not ok:
             raise ActionError("velocity setpoints must be finite")
-        vel = clip_velocity(vel, *self.velocity_limits())
-        vel[~self.alive] = 0.0
-        s = np.where(self.radio_tick.connected_mask, np.nan_to_num(np.asarray(split, float)), 0.0)
         return self._advance(vel, s, self.current.scenario.episode.tick_s)
 
     def _advance(self, vel: np.ndarray, split: np.ndarray, dt: float):
@@ -586,6 +587,48 @@ def _check_finite(seen: list[tuple[str, np.ndarray]]) -> None:
     for a, arr in seen:
         if not np.isfinite(arr).all():
             raise ActionError(f"action of {a} contains NaN or inf: {arr.tolist()}")
+
+
+
+def _apply_inputs_reference(vel: np.ndarray, split: np.ndarray, alive: np.ndarray, mask: np.ndarray, v_xy: float,
+                            v_z: float) -> tuple[np.ndarray, np.ndarray, bool]:
+    """What :meth:`UrbanEnv.apply` applies (the numpy form of ``_apply_inputs``, its test reference): velocities
+    clipped to the limits (``clip_velocity``), zero for finished UAVs; the split on the connected slots, NaN -> 0,
+    +-inf -> the largest float (``np.nan_to_num``), 0 elsewhere; False if a velocity is not finite."""
+    if not np.isfinite(vel).all():
+        return vel, split, False
+    v = clip_velocity(vel, v_xy, v_z)
+    v[~alive] = 0.0
+    return v, np.where(mask, np.nan_to_num(split), 0.0), True
+
+
+@numba.njit(cache=True)
+def _apply_inputs(vel: np.ndarray, split: np.ndarray, alive: np.ndarray, mask: np.ndarray, v_xy: float,
+                  v_z: float) -> tuple[np.ndarray, np.ndarray, bool]:
+    n = vel.shape[0]
+    v = np.empty((n, 3))
+    s = np.zeros(split.shape)
+    big = np.finfo(np.float64).max
+    for i in range(n):
+        for k in range(3):
+            if not np.isfinite(vel[i, k]):
+                return v, s, False
+    for i in range(n):
+        x, y, z = vel[i, 0], vel[i, 1], vel[i, 2]
+        vh = math.hypot(x, y)
+        if vh > v_xy:  # clip_velocity: the horizontal part scaled to v_xy, v_z clipped
+            scale = v_xy / max(vh, 1e-12)
+            x *= scale
+            y *= scale
+        z = min(max(z, -v_z), v_z)
+        if not alive[i]:
+            x = y = z = 0.0
+        v[i, 0], v[i, 1], v[i, 2] = x, y, z
+        for j in range(split.shape[1]):
+            if mask[i, j]:
+                q = split[i, j]
+                s[i, j] = 0.0 if math.isnan(q) else (big if q == math.inf else (-big if q == -math.inf else q))
+    return v, s, True
 
 
 def _masked_softmax(logits: np.ndarray) -> np.ndarray:

@@ -266,3 +266,33 @@ def test_max_surface_along_equals_the_numpy_form():
         if i % 11 == 0:  # wholly off the grid: -inf
             a[:, 0], b[:, 0] = -50.0, -40.0
         np.testing.assert_array_equal(_max_surface_along(dsm, a, b), reference(a, b))
+
+
+def test_apply_inputs_equal_the_numpy_form_bit_for_bit():
+    """``apply``'s compiled input pass (clip, finished UAVs, the split's mask and NaN/inf) gives the bytes of its
+    numpy form (``clip_velocity``, ``np.where``, ``np.nan_to_num``), and refuses the same inputs."""
+    from cosim.envs.urban import _apply_inputs, _apply_inputs_reference
+
+    rng = np.random.default_rng(0)
+    refused = 0
+    for t in range(2000):
+        n, m = int(rng.integers(1, 6)), int(rng.integers(0, 6))
+        vel = rng.normal(size=(n, 3)) * rng.choice([0.5, 5, 50])
+        if t % 7 == 0:
+            vel[rng.integers(n), rng.integers(3)] = rng.choice([np.nan, np.inf, -np.inf])
+        if t % 11 == 0:
+            vel[0, :2] = 0.0
+        if t % 13 == 0:
+            vel[0] = [-0.0, -0.0, -0.0]
+        split = rng.normal(size=(n, m))
+        if m and t % 3 == 0:
+            split[0, rng.integers(m)] = rng.choice([np.nan, np.inf, -np.inf, -0.0])
+        alive, mask = rng.random(n) > 0.3, rng.random((n, m)) > 0.3
+        vxy, vz = float(rng.uniform(1, 20)), float(rng.uniform(1, 5))
+        got = _apply_inputs(vel, split, alive, mask, vxy, vz)
+        ref = _apply_inputs_reference(vel, split, alive, mask, vxy, vz)
+        assert got[2] == ref[2]
+        refused += not ref[2]
+        if ref[2]:
+            assert got[0].tobytes() == ref[0].tobytes() and got[1].tobytes() == ref[1].tobytes()
+    assert 0 < refused < 2000
