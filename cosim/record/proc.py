@@ -9,8 +9,9 @@ operations, applied in order to one
 
 - ``("init", kwargs)`` first (followed by a flush the recorder waits for): frame origin, static scene,
   metadata, attachments, compression, chunk size, ...
-- ``("tick", ns, meta)`` (at most one per message; ``sink.pack_tick``: its arrays are the raw bytes),
-  ``("mav", ns, t_s, topic, sysid, raw)``,
+- ``("tick", ns, meta)`` (at most one per message; ``sink.pack_tick``: its arrays are the raw bytes; the
+  meta's layout is None when it is the previous tick's),
+  ``("mav", ns, t_s, topic, sysid, raw)``, ``("mavs", ns, t_s, [(topic, sysid, raw), ...])`` (frames of one time),
   ``("log", ns, text, level, name)``
 - ``("flush", token)``: close the chunk and flush the file; answered ``("ack", token)`` unless token is None
 - ``("mirror", on)``: from now on also send every message back, ``("mirror", [(topic, ns, payload), ...])``
@@ -97,6 +98,7 @@ class _Server:
         self.sink: FileSink | None = None
         self.failed = False
         self.mirrored: list[tuple[str, int, bytes]] | None = None
+        self.layout: tuple | None = None  # the last tick's (a tick whose meta has None instead has this one)
 
     def reply(self, msg: tuple) -> None:
         if self.out is None:
@@ -125,11 +127,19 @@ class _Server:
             if op[1] is not None:
                 self.reply(("ack", op[1]))
             return True
+        if kind == "tick":
+            meta = op[2]
+            if meta[3] is None:  # the layout of the tick before
+                meta = (*meta[:3], self.layout)
+            else:
+                self.layout = meta[3]
         if self.failed:
             return True
         try:
             if kind == "tick":
-                self.sink.tick(unpack_tick(op[2], raw), op[1])  # type: ignore[union-attr]
+                self.sink.tick(unpack_tick(meta, raw), op[1])  # type: ignore[union-attr]
+            elif kind == "mavs":
+                self.sink.mavlink_frames(*op[1:])  # type: ignore[union-attr]
             elif kind == "mav":
                 self.sink.mavlink(*op[1:])  # type: ignore[union-attr]
             elif kind == "log":

@@ -329,31 +329,91 @@ _CANON = tuple((name, dt, dt.str, name in ("pd_xyz", "gd_xyz"), name in ("pd_xyz
 _GET_ARRAYS = operator.attrgetter(*_ARRAY_FIELDS)
 
 
+def _canonical_array(a: Any, dtype: np.dtype, name: str, points: bool, may_be_empty: bool) -> np.ndarray:
+    """One field of ``tk.canonical()``: C-contiguous, of its canonical dtype, in canonical's shape."""
+    if a.__class__ is not np.ndarray or a.dtype != dtype or not a.flags.c_contiguous:
+        a = np.ascontiguousarray(a, dtype=dtype)
+    if may_be_empty and a.size == 0:  # canonical's empty shapes: (0, 3) and (0,)
+        a = np.ascontiguousarray(np.reshape(a, (-1, 3) if points else -1), dtype=dtype)
+    elif name == "action" and a.ndim == 1:
+        a = a.reshape(-1, 1)
+    return a
+
+
+def _modes(tk: TickRecord) -> list[str]:
+    m = tk.uav_mode
+    modes = m.tolist() if m.__class__ is np.ndarray and m.ndim == 1 else np.asarray(m).reshape(-1).tolist()
+    return modes if set(map(type, modes)) <= {str} else [str(x) for x in modes]
+
+
+class TickPacker:
+    """``pack_trusted_tick`` for a stream of ticks: while the arrays' classes, dtypes, shapes and contiguity are
+    those of the previous tick (almost every tick), the layout, the padding and which fields need converting
+    are taken from it instead of being worked out field by field (the same meta and bytes)."""
+
+    def __init__(self) -> None:
+        #: (signature, layout, fields to convert, positions of the buffers in arrays + pads, total length)
+        self._last: tuple[list, tuple, tuple[int, ...], tuple[int, ...], int] | None = None
+
+    def pack(self, tk: TickRecord) -> tuple[float, tuple, list[Any], int]:
+        """``pack_tick(tk.canonical())`` in one pass, without the intermediate record: (t_s, meta, buffers,
+        their total length in bytes); meta = (t_s, step, modes, layout), the layout the same object as long
+        as it does not change."""
+        arrays = _GET_ARRAYS(tk)
+        try:
+            sig = [(a.__class__, a.dtype, a.shape, a.flags.c_contiguous) for a in arrays]
+        except AttributeError:  # a list or a scalar: no signature to compare
+            sig = None
+        last = self._last  # (one read: another thread may replace it)
+        if sig is not None and last is not None and sig == last[0]:
+            _, layout, convert, gather, total = last
+            if convert:
+                arrays = list(arrays)
+                for k in convert:
+                    arrays[k] = _canonical_array(arrays[k], *_CANON_ARGS[k])
+            every = (*arrays, *_PAD)
+            bufs = [every[k] for k in gather]
+        else:
+            layout, convert, gather, total, bufs = self._plan(arrays)
+            if sig is not None:
+                self._last = (sig, layout, convert, gather, total)
+        t_s = float(tk.t_s)
+        return t_s, (t_s, int(tk.step), _modes(tk), layout), bufs, total
+
+    @staticmethod
+    def _plan(arrays: tuple) -> tuple[tuple, tuple[int, ...], tuple[int, ...], int, list[Any]]:
+        layout = []
+        convert = []
+        gather = []
+        bufs: list[Any] = []
+        total = 0
+        n = len(arrays)
+        for k, (a, args) in enumerate(zip(arrays, _CANON_ARGS, strict=True)):
+            c = _canonical_array(a, *args)
+            if c is not a:
+                convert.append(k)
+            nbytes = c.nbytes
+            layout.append((args[0].str, c.shape))
+            if nbytes:
+                bufs.append(c)
+                gather.append(k)
+                pad = -nbytes % 8
+                if pad:
+                    bufs.append(_PAD[pad])
+                    gather.append(n + pad)
+                total += nbytes + pad
+        return tuple(layout), tuple(convert), tuple(gather), total, bufs
+
+
+_PACKER = TickPacker()
+#: per array field, ``_canonical_array``'s arguments after the array
+_CANON_ARGS = tuple((dtype, name, points, may_be_empty) for name, dtype, _, points, may_be_empty in _CANON)
+
+
 def pack_trusted_tick(tk: TickRecord) -> tuple[float, tuple, list[Any], int]:
     """``pack_tick(tk.canonical())`` in one pass, without the intermediate record: (t_s, meta, buffers, their
-    total length in bytes)."""
-    layout = []
-    bufs: list[Any] = []
-    total = 0
-    asc = np.ascontiguousarray
-    for a, (name, dtype, dtype_str, points, may_be_empty) in zip(_GET_ARRAYS(tk), _CANON, strict=True):
-        if a.__class__ is not np.ndarray or a.dtype != dtype or not a.flags.c_contiguous:
-            a = asc(a, dtype=dtype)
-        if may_be_empty and a.size == 0:  # canonical's empty shapes: (0, 3) and (0,)
-            a = asc(np.reshape(a, (-1, 3) if points else -1), dtype=dtype)
-        elif name == "action" and a.ndim == 1:
-            a = a.reshape(-1, 1)
-        nbytes = a.nbytes
-        layout.append((dtype_str, a.shape))
-        if nbytes:
-            bufs.append(a)
-            pad = -nbytes % 8
-            if pad:
-                bufs.append(_PAD[pad])
-            total += nbytes + pad
-    t_s = float(tk.t_s)
-    modes = [str(m) for m in np.asarray(tk.uav_mode).reshape(-1).tolist()]
-    return t_s, (t_s, int(tk.step), modes, layout), bufs, total
+    total length in bytes) (:meth:`TickPacker.pack`)."""
+    return _PACKER.pack(tk)
 
 
 #: layout -> [(field, dtype, shape, offset)] (``unpack_tick``'s; a run has a few layouts, one per pedestrian count)
@@ -377,7 +437,8 @@ def unpack_tick(meta: tuple, raw: bytes) -> TickRecord:
     """The tick :func:`pack_tick` packed, from its meta and the concatenated buffers (the arrays are read-only
     views of ``raw``)."""
     t_s, step, modes, layout = meta
-    layout = tuple(layout)
+    if layout.__class__ is not tuple:
+        layout = tuple(layout)
     plan = _PLANS.get(layout) or _plan(layout)
     nd = np.ndarray
     arrays = {name: nd(shape, dt, raw, at) for name, dt, shape, at in plan}
@@ -385,4 +446,4 @@ def unpack_tick(meta: tuple, raw: bytes) -> TickRecord:
 
 
 __all__ = ["COMPRESSION", "FileSink", "LIBRARY", "LOG_LEVELS", "channel_specs", "ns_of", "pack_tick",
-           "pack_trusted_tick", "schema_plan", "unpack_tick"]
+           "pack_trusted_tick", "schema_plan", "TickPacker", "unpack_tick"]

@@ -26,6 +26,7 @@ import warnings
 import weakref
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
+from threading import get_ident
 from typing import Any, BinaryIO
 
 import cosim
@@ -37,9 +38,9 @@ from cosim.record.sink import (
     LIBRARY,
     LOG_LEVELS,
     FileSink,
+    TickPacker,
     channel_specs,
     ns_of,
-    pack_trusted_tick,
 )
 from cosim.record.types import StaticScene, TickRecord
 from cosim.world.geo import GeoFrame
@@ -188,6 +189,9 @@ class Recorder:
         self._n_antennas = len(self.static.antenna_xyz())
         self._specs = channel_specs()
         self._pending: list[tuple] = []  # process writer: operations not handed over yet
+        self._held = 0  # MAVLink frames and log lines among them
+        self._packer = TickPacker()
+        self._sent_layout: tuple | None = None  # the tick layout the writer process has (it keeps the last)
         self._mirror: Callable[[str, int, bytes], None] | None = None
         kwargs = {"static": self.static, "metadata": {str(k): {str(a): str(b) for a, b in v.items()}
                                                       for k, v in (metadata or {}).items()},
@@ -253,8 +257,12 @@ class Recorder:
         if main:
             self._busy -= 1
             if self._busy == 0 and self._pending_signal is not None:
-                signum, self._pending_signal = self._pending_signal, None
-                _finish_and_raise(self, signum)
+                self._deliver_signal()
+
+    def _deliver_signal(self) -> None:
+        """Handle the signal that arrived during a write (``install_signal_handlers``)."""
+        signum, self._pending_signal = self._pending_signal, None
+        _finish_and_raise(self, signum)  # type: ignore[arg-type]
 
     def _check_open(self) -> None:
         if self._closed:
@@ -264,7 +272,7 @@ class Recorder:
 
     def _handoff(self, buffers: Sequence[Any] = (), raw_len: int | None = None) -> None:
         """Send the pending operations to the writer process (lock held)."""
-        ops, self._pending = self._pending, []
+        ops, self._pending, self._held = self._pending, [], 0
         self._proc.send(ops, buffers, raw_len)  # type: ignore[union-attr]
 
     def write_tick(self, tick: TickRecord, *, trusted: bool = False) -> None:
@@ -275,15 +283,21 @@ class Recorder:
         order checked; the file is the same."""
         if trusted and self._sink is None:  # to the writer process: canonical dtypes and packing in one pass
             tk = None
-            t_s, meta, buffers, raw_len = pack_trusted_tick(tick)
+            t_s, meta, buffers, raw_len = self._packer.pack(tick)
         else:
             tk = tick.canonical() if trusted else tick.normalized()
             t_s = tk.t_s
-        ns = ns_of(t_s)
-        main = self._enter()
+        ns = round(t_s * 1e9)
+        if not 0 <= ns < 2**63:
+            ns_of(t_s)  # raises
+        # (``_enter`` / ``_leave`` written out: this runs every tick)
+        main = get_ident() == self._main
+        if main:
+            self._busy += 1
         try:
             with self._lock:
-                self._check_open()
+                if self._closed or (self._proc is not None and self._proc.error is not None):
+                    self._check_open()
                 if not trusted:
                     k = tk.serving_antenna
                     if k.size and (k.min() < -1 or k.max() >= self._n_antennas):
@@ -295,14 +309,22 @@ class Recorder:
                     self._sink.tick(tk, ns)
                 else:
                     if tk is not None:  # a checked (untrusted) tick
-                        _, meta, buffers, raw_len = pack_trusted_tick(tk)
-                    self._pending.append(("tick", ns, meta))
-                    self._handoff(buffers, raw_len)
+                        _, meta, buffers, raw_len = self._packer.pack(tk)
+                    layout = meta[3]
+                    if layout is self._sent_layout:  # the writer process keeps the last layout it was sent
+                        meta = (*meta[:3], None)
+                    ops, self._pending, self._held = self._pending, [], 0
+                    ops.append(("tick", ns, meta))
+                    self._proc.send(ops, buffers, raw_len)  # type: ignore[union-attr]
+                    self._sent_layout = layout
                 self._ticks += 1
                 self._last_ns = ns
                 self._dirty = True
         finally:
-            self._leave(main)
+            if main:
+                self._busy -= 1
+                if self._busy == 0 and self._pending_signal is not None:
+                    self._deliver_signal()
 
     def _write_event(self, op: tuple) -> None:
         main = self._enter()
@@ -313,7 +335,8 @@ class Recorder:
                     getattr(self._sink, "mavlink" if op[0] == "mav" else "log")(*op[1:])
                 else:
                     self._pending.append(op)  # goes with the next tick (or flush)
-                    if len(self._pending) >= _MAX_PENDING:
+                    self._held += 1
+                    if self._held >= _MAX_PENDING:
                         self._handoff()
                 self._dirty = True
         finally:
@@ -328,31 +351,36 @@ class Recorder:
 
     def write_mavlink_frames(self, t_s: float, frames: Iterable[tuple[str, int, bytes]]) -> None:
         """Record raw MAVLink frames ``(direction, sysid, raw)`` at ``t_s``, in order: the same records as one
-        :meth:`write_mavlink` each, with the recorder's checks and lock taken once (the loop's frames of a tick)."""
+        :meth:`write_mavlink` each, with the recorder's checks and lock taken once and the frames handed over as
+        one operation (the loop's frames of a tick)."""
         ns, t = ns_of(t_s), float(t_s)
         topics = rt.MAVLINK_TOPICS
-        ops = []
-        for direction, sysid, raw in frames:
-            topic = topics.get(direction)
-            if topic is None:
-                raise ValueError(f"direction: expected one of {sorted(topics)}, got {direction!r}")
-            ops.append(("mav", ns, t, topic, int(sysid), bytes(raw)))
-        if not ops:
+        try:
+            batch = [(topics[direction], int(sysid), bytes(raw)) for direction, sysid, raw in frames]
+        except KeyError as exc:
+            raise ValueError(f"direction: expected one of {sorted(topics)}, got {exc.args[0]!r}") from None
+        if not batch:
             return
-        main = self._enter()
+        main = get_ident() == self._main  # (``_enter`` / ``_leave`` written out: this runs every tick)
+        if main:
+            self._busy += 1
         try:
             with self._lock:
-                self._check_open()
+                if self._closed or (self._proc is not None and self._proc.error is not None):
+                    self._check_open()
                 if self._sink is not None:
-                    for op in ops:
-                        self._sink.mavlink(*op[1:])
+                    self._sink.mavlink_frames(ns, t, batch)
                 else:
-                    self._pending.extend(ops)  # they go with the next tick (or flush)
-                    if len(self._pending) >= _MAX_PENDING:
+                    self._pending.append(("mavs", ns, t, batch))  # they go with the next tick (or flush)
+                    self._held += len(batch)
+                    if self._held >= _MAX_PENDING:
                         self._handoff()
                 self._dirty = True
         finally:
-            self._leave(main)
+            if main:
+                self._busy -= 1
+                if self._busy == 0 and self._pending_signal is not None:
+                    self._deliver_signal()
 
     def write_log(self, t_s: float, text: str, level: str = "info", name: str = "cosim") -> None:
         """Record a line on ``/log`` (foxglove.Log); ``level`` is debug/info/warning/error/fatal."""
@@ -381,7 +409,7 @@ class Recorder:
                 if self._sink is not None:
                     self._sink.flush()
                 else:
-                    ops, self._pending = self._pending, []
+                    ops, self._pending, self._held = self._pending, [], 0
                     self._proc.sync(ops)  # type: ignore[union-attr]
                 self._dirty = False
             self._check_open()
@@ -422,7 +450,7 @@ class Recorder:
                     if self._sink is not None:
                         self._sink.finish()
                     else:
-                        ops, self._pending = self._pending, []
+                        ops, self._pending, self._held = self._pending, [], 0
                         self._proc.close(ops)  # type: ignore[union-attr]
                 finally:
                     atexit.unregister(self._atexit)

@@ -122,7 +122,8 @@ def test_sigterm_and_sigint_finish_the_file(tmp_path, sig):
 def test_signal_during_writes_is_deferred_to_a_tick_boundary(tmp_path):
     """SIGALRM fires while the loop is (mostly) inside write_tick: the file ends on a whole tick."""
     scene = synthetic_scene()
-    ticks = [t.normalized() for t in synthetic_ticks(400, scene)]
+    # enough ticks that the loop outlasts the alarm however fast the writes are (400 ticks take ~20 ms now)
+    ticks = [t.normalized() for t in synthetic_ticks(3000, scene)]
     for trial in range(3):
         out = tmp_path / f"alarm{trial}.mcap"
         rec = Recorder(out, frame=FRAME, static=scene, flush_interval_s=None)
@@ -142,7 +143,7 @@ def test_signal_during_writes_is_deferred_to_a_tick_boundary(tmp_path):
             restore()
         assert rec.closed
         n = open_log(out).ticks
-        assert 0 < n < 400
+        assert 0 < n < len(ticks)
         assert all(c == n for t, c in _counts(out).items() if t in rt.TICK_TOPICS)
         assert all(a.equals(b) for a, b in zip(ticks, iter_ticks(out), strict=False))
     assert signal.getsignal(signal.SIGALRM) == signal.SIG_DFL

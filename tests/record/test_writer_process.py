@@ -10,7 +10,7 @@ import pytest
 
 from cosim.record import Recorder, RecorderClosedError
 from cosim.record.reader import LogReader, iter_ticks, open_log, recover
-from cosim.record.sink import pack_tick, pack_trusted_tick, unpack_tick
+from cosim.record.sink import TickPacker, pack_tick, pack_trusted_tick, unpack_tick
 from cosim.record.synthetic import synthetic_scene, synthetic_ticks
 from cosim.record.writer import RecorderError
 
@@ -65,6 +65,74 @@ def test_trusted_packing_is_canonical_then_pack():
         assert t_s == tk.t_s and meta == ref_meta
         raw = b"".join(bytes(b) for b in bufs)
         assert raw == b"".join(bytes(b) for b in ref_bufs) and raw_len == len(raw)
+    # a stream through one packer: each variant repeated (the cached plan, converting the same fields), then the
+    # next one (a new plan); the layout object is kept while it holds
+    packer = TickPacker()
+    for tk in [v for v in variants for _ in range(3)] + variants[::-1]:
+        t_s, meta, bufs, raw_len = packer.pack(tk)
+        ref_meta, ref_bufs = pack_tick(tk.canonical())
+        assert t_s == tk.t_s and meta == ref_meta
+        raw = b"".join(bytes(b) for b in bufs)
+        assert raw == b"".join(bytes(b) for b in ref_bufs) and raw_len == len(raw)
+    a, b = variants[0], dataclasses.replace(variants[0], t_s=variants[0].t_s + 1)
+    assert packer.pack(a)[1][3] is packer.pack(b)[1][3]
+
+
+def test_the_loops_fast_paths_write_the_same_file(tmp_path):
+    """``write_tick(trusted=True)`` and ``write_mavlink_frames`` (the loop's calls) give the file that
+    ``write_tick`` and one ``write_mavlink`` per frame give, inline and through the writer process, with the
+    pedestrian count (the tick layout) changing and changing back."""
+    import dataclasses
+
+    import numpy as np
+
+    from .helpers import heartbeat, setpoint
+
+    scene = synthetic_scene()
+    ticks = []
+    for k, tk in enumerate(synthetic_ticks(40, scene)):
+        n_pd = (50, 50, 3, 0, 50)[k % 5]
+        raw = dataclasses.replace(tk, pd_xyz=tk.pd_xyz[:n_pd], pd_ids=tk.pd_ids[:n_pd],
+                                  action=np.asarray(tk.action, np.float32))
+        raw.link_mask = np.asarray(raw.link_mask) & (np.asarray(raw.link_dev) < len(scene.gd_xyz))
+        ticks.append(raw)
+    frames = [[("to_uav" if j % 2 else "from_uav", j % 4 + 1, (setpoint if j % 3 else heartbeat)(j, k))
+               for j in range(k % 7)] for k in range(len(ticks))]
+
+    def write(path, writer, fast):
+        with Recorder(path, frame=FRAME, static=scene, flush_interval_s=None, writer=writer) as rec:
+            for tk, fr in zip(ticks, frames, strict=True):
+                rec.write_tick(tk, trusted=fast)
+                if fast:
+                    rec.write_mavlink_frames(tk.t_s, fr)
+                else:
+                    for direction, sysid, data in fr:
+                        rec.write_mavlink(tk.t_s, direction, sysid, data)
+        return path.read_bytes()
+
+    ref = write(tmp_path / "ref.mcap", "inline", False)
+    assert write(tmp_path / "fast_inline.mcap", "inline", True) == ref
+    assert write(tmp_path / "fast_process.mcap", "process", True) == ref
+    assert write(tmp_path / "process.mcap", "process", False) == ref
+
+
+def test_mavlink_frames_are_checked(tmp_path):
+    rec = Recorder(tmp_path / "m.mcap", frame=FRAME, static=synthetic_scene(), flush_interval_s=None)
+    with pytest.raises(ValueError, match="sideways"):
+        rec.write_mavlink_frames(0.0, [("to_uav", 1, b"\xfd"), ("sideways", 1, b"\xfd")])
+    with pytest.raises(ValueError, match="outside"):
+        rec.write_mavlink_frames(-1.0, [("to_uav", 1, b"\xfd")])
+    rec.write_mavlink_frames(0.0, [])
+    tk = next(iter(synthetic_ticks(1, synthetic_scene())))
+    rec.write_tick(tk, trusted=True)
+    with pytest.raises(ValueError, match="does not increase"):
+        rec.write_tick(tk, trusted=True)
+    rec.close()
+    with pytest.raises(RecorderClosedError):
+        rec.write_mavlink_frames(0.0, [("to_uav", 1, b"\xfd")])
+    with pytest.raises(RecorderClosedError):
+        rec.write_tick(next(iter(synthetic_ticks(1, synthetic_scene()))), trusted=True)
+    assert open_log(tmp_path / "m.mcap").ticks == 1
 
 
 def test_a_failure_in_the_writer_is_reported(tmp_path):
