@@ -350,8 +350,9 @@ class Vehicle:
             if sp is None or not self._fresh(sp, self.params[_COM_OF_LOSS_T]):
                 self._set_mode(Mode.HOLD)
                 self._event(mavlink2.MAV_SEVERITY_WARNING, "Offboard setpoints lost: holding")
-        if not self.armed or not self.state.have_state:
-            return
+        mode = self.mode
+        if not self.armed or not self.state.have_state or mode is Mode.OFFBOARD or mode is Mode.HOLD:
+            return  # (no phase to complete: takeoff, landing and return have one)
         z = float(self.state.pos[self.index, 2])
         if self.mode is Mode.TAKEOFF and z >= self.takeoff_z - 0.1:
             tz = self.takeoff_z
