@@ -45,6 +45,7 @@ MAVFTP_ERR_FILE_NOT_FOUND = 10
 
 
 _TUNNEL_NAME = mavlink2.MAVLink_tunnel_message.msgname
+_tuple_new = tuple.__new__
 
 
 class Frame(NamedTuple):
@@ -408,6 +409,7 @@ class Fleet:
         n_power = self.state.n_power
         sources: dict[tuple[int, int], Source] = {}
         wall = None  # one clock reading for the poll's lean frames (the frame log's wall stamp)
+        now = None  # and one of the link's clock (the setpoints' receipt time)
         for data, addr in datagrams:
             stats.rx_datagrams += 1
             batch = lean(data, n_power)
@@ -433,7 +435,8 @@ class Fleet:
                 if frames is not None:
                     if len(frames) == frames.maxlen:
                         self.counters["frames_overflow"] += 1
-                    frames.append(Frame(wall, "in", name, target if target in by_sysid else 0, raw))
+                    # (tuple.__new__: the Frame its constructor builds, without a Python-level call)
+                    frames.append(_tuple_new(Frame, (wall, "in", name, target if target in by_sysid else 0, raw)))
                 src = sources.get((sysid, compid))
                 if src is None:
                     src = sources[(sysid, compid)] = Source(name, sysid, compid)
@@ -444,7 +447,9 @@ class Fleet:
                 if v is None:
                     stats.wrong_target += 1
                 elif code == LEAN_VELOCITY:
-                    v.set_velocity_setpoint(values[k, :3], src)
+                    if now is None:
+                        now = self._link_now(name)
+                    v.set_velocity_setpoint(values[k, :3], src, now)
                 elif code == LEAN_SPLIT:
                     if not v.set_power_split(values[k, :n_power], src):
                         self.counters["splits_rejected"] += 1

@@ -495,12 +495,14 @@ class Vehicle:
             self.setpoints_ignored += 1
         return True
 
-    def set_velocity_setpoint(self, vel_enu: np.ndarray, src: Source) -> None:
+    def set_velocity_setpoint(self, vel_enu: np.ndarray, src: Source, now: float | None = None) -> None:
         """:meth:`handle_setpoint`'s common case, decoded and checked by ``wire.decode_lean_batch``: LOCAL_NED, a
-        finite velocity (``vel_enu``, ENU m/s, kept as given), position, acceleration and yaw ignored."""
+        finite velocity (``vel_enu``, ENU m/s, kept as given), position, acceleration and yaw ignored. ``now``:
+        the source link's clock, if the caller has read it."""
         self._sp_seq += 1
         setpoints = self.setpoints
-        setpoints[src] = Setpoint(src, self._link_now(src.transport), self._sp_seq, vel_enu, None, None)
+        setpoints[src] = Setpoint(src, self._link_now(src.transport) if now is None else now, self._sp_seq, vel_enu,
+                                  None, None)
         if len(setpoints) > MAX_SETPOINT_SOURCES:
             oldest = min((sp for s, sp in setpoints.items() if s != self.owner), key=lambda sp: sp.seq)
             del setpoints[oldest.source]
