@@ -191,7 +191,7 @@ class CoSimulation:
             raise CosimError("the live view serves the recorded topics: drop --no-record", field="--foxglove")
         self.tick = 0
         self._ids: dict[str, int] = {}
-        self._pd_key: tuple[list, np.ndarray, np.ndarray] | None = None  # (slot ids, mask, record ids) of last tick
+        self._pd_key: tuple | None = None  # (slot ids, mask bytes, n_gd, (slots, record ids, device map)) of last tick
         self._dev_base: tuple[tuple[int, int], np.ndarray] | None = None  # ((n_gd, n_slots), the map's start)
 
     # -- set-up ---------------------------------------------------------------------------------
@@ -273,55 +273,73 @@ class CoSimulation:
         return bool(env.agents)
 
     def tick_record(self, action: np.ndarray, rewards: dict, infos: dict, cmds, *, soc: np.ndarray | None = None):
-        """The :class:`cosim.record.TickRecord` of the tick just simulated (``soc``: ``env.energy.soc``, if known)."""
-        from cosim.record import TickRecord
+        """The :class:`cosim.record.TickRecord` of the tick just simulated (``soc``: ``env.energy.soc``, if known).
 
+        Runs every tick: what changes only with the pedestrian slots (their record ids, the device map) or the
+        modes is kept from the tick before while those do not change."""
+        try:
+            TickRecord = self._tick_record_cls
+        except AttributeError:
+            from cosim.record import TickRecord
+
+            self._tick_record_cls = TickRecord
         env = self.env
         tick = env.radio_tick
         pds = env.pedestrians
-        mask = pds.mask
-        slots = np.nonzero(mask)[0]
-        ids = self._pd_ids(pds.ids, mask, slots)
-        n_gd = len(env.current.gd_xyz)
-        # device index in the radio model: GDs, then PD slots; in the record: GDs, then the present PDs in order
-        dev_map = self._dev_map_base(n_gd, len(mask)).copy()
-        dev_map[n_gd + slots] = np.arange(n_gd, n_gd + len(slots))
+        gd_xyz = env.current.gd_xyz
+        slots, ids, dev_map = self._pd_ids(pds.ids, pds.mask, len(gd_xyz))
         cm = tick.connected_mask
-        link_dev = np.where(cm, dev_map[np.where(cm, tick.connected, 0)], -1)
+        # the radio model's device index (GDs, then PD slots) -> the record's (GDs, then the present PDs in order);
+        # dev_map[-1] is -1, for the unused slots
+        link_dev = dev_map[np.where(cm, tick.connected, -1)]
         index = env.agent_index
-        r = np.zeros(env.n_uav)
-        r_hat = np.zeros(env.n_uav)
+        r, r_hat = np.zeros((2, env.n_uav))
         for a, v in rewards.items():
             i = index[a]
             r[i] = v
             r_hat[i] = infos[a]["reward_secondary"]
         alive = env.alive.tolist()
         outcome = env.metrics.outcome
-        modes = np.array([m if alive[i] else outcome[i].upper() for i, m in enumerate(cmds.mode)], dtype=object)
+        key = (cmds.mode, alive, outcome)
+        try:
+            last_key, modes = self._modes_key
+        except AttributeError:
+            last_key = modes = None
+        if key != last_key:
+            modes = np.array([m if alive[i] else outcome[i].upper() for i, m in enumerate(cmds.mode)], dtype=object)
+            modes.flags.writeable = False  # shared by the records of the ticks until a mode changes
+            self._modes_key = ((cmds.mode, alive, list(outcome)), modes)  # (the modes: a tuple)
         return TickRecord(
             t_s=env.t_s, step=self.tick, uav_pos=env.pos, uav_vel=env.vel,
             uav_battery_frac=env.energy.soc if soc is None else soc, uav_energy_j=env.energy.ec_j, uav_mode=modes,
-            pd_xyz=pds.xyz[slots], pd_ids=ids, gd_xyz=env.current.gd_xyz, serving_antenna=tick.serving,
+            pd_xyz=pds.xyz[slots], pd_ids=ids, gd_xyz=gd_xyz, serving_antenna=tick.serving,
             sinr_ub_db=tick.sinr_ub_db, link_dev=link_dev, link_mask=cm, link_capacity_bps=tick.capacity_bps,
-            power_split=tick.split, action=action, r=r, r_hat=r_hat, qos=tick.qos_total)
+            power_split=tick.split, action=action, r=r, r_hat=r_hat, qos=np.add.reduce(tick.qos, axis=1))
 
-    def _pd_ids(self, slot_ids: list, mask: np.ndarray, slots: np.ndarray) -> np.ndarray:
-        """The record's stable pedestrian ids (first seen, first numbered) of the present PDs, in slot order; the
-        same as last tick's when the slots did not change (most ticks)."""
+    def _pd_ids(self, slot_ids: list, mask: np.ndarray, n_gd: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(present PD slots, their record ids, the device map) of this tick; the same arrays as last tick's when
+        the slots did not change (most ticks). Record ids are stable (first seen, first numbered), in slot order;
+        the device map takes the radio model's device index (GDs, then PD slots) to the record's (GDs, then the
+        present PDs), with -1 for absent PDs and at index -1."""
         key = self._pd_key
-        if key is not None and key[0] == slot_ids and np.array_equal(key[1], mask):
-            return key[2]
+        mask_bytes = mask.tobytes()
+        if key is not None and key[0] == slot_ids and key[1] == mask_bytes and key[2] == n_gd:
+            return key[3]
+        slots = np.nonzero(mask)[0]
         known = self._ids
         ids = np.array([known.setdefault(slot_ids[s], len(known)) for s in slots.tolist()], np.int64)
-        ids.flags.writeable = False  # shared by the records of the ticks until the slots change
-        self._pd_key = (list(slot_ids), mask.copy(), ids)
-        return ids
+        dev_map = self._dev_map_base(n_gd, len(mask)).copy()
+        dev_map[n_gd + slots] = np.arange(n_gd, n_gd + len(slots))
+        for a in (slots, ids, dev_map):
+            a.flags.writeable = False  # shared by the records of the ticks until the slots change
+        self._pd_key = (list(slot_ids), mask_bytes, n_gd, (slots, ids, dev_map))
+        return slots, ids, dev_map
 
     def _dev_map_base(self, n_gd: int, n_slots: int) -> np.ndarray:
-        """GD g -> g, PD slots -> -1 (not present): the start of a tick's device map."""
+        """GD g -> g, PD slots -> -1 (not present), then one more -1 (index -1): the start of a device map."""
         if self._dev_base is None or self._dev_base[0] != (n_gd, n_slots):
             self._dev_base = ((n_gd, n_slots), np.concatenate([np.arange(n_gd, dtype=np.int64),
-                                                               np.full(n_slots, -1, np.int64)]))
+                                                               np.full(n_slots + 1, -1, np.int64)]))
         return self._dev_base[1]
 
     def run(self, on_tick: Callable[[CoSimulation], None] | None = None) -> RunSummary:
