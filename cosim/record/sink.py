@@ -329,9 +329,12 @@ _CANON = tuple((name, dt, dt.str, name in ("pd_xyz", "gd_xyz"), name in ("pd_xyz
 _GET_ARRAYS = operator.attrgetter(*_ARRAY_FIELDS)
 
 
-def _canonical_array(a: Any, dtype: np.dtype, name: str, points: bool, may_be_empty: bool) -> np.ndarray:
-    """One field of ``tk.canonical()``: C-contiguous, of its canonical dtype, in canonical's shape."""
-    if a.__class__ is not np.ndarray or a.dtype != dtype or not a.flags.c_contiguous:
+def _sendable(a: Any, dtype: np.dtype, name: str, points: bool, may_be_empty: bool) -> np.ndarray:
+    """One field as it goes to the writer process: C-contiguous and in ``TickRecord.canonical``'s shape, of its
+    canonical dtype, or as it is if it is an ndarray of another bool, integer or float dtype in native byte order
+    (``unpack_tick`` converts it: the values ``canonical`` gives, without the conversion in the caller)."""
+    if a.__class__ is not np.ndarray or not a.flags.c_contiguous or (
+            a.dtype != dtype and (a.dtype.kind not in "biuf" or not a.dtype.isnative)):
         a = np.ascontiguousarray(a, dtype=dtype)
     if may_be_empty and a.size == 0:  # canonical's empty shapes: (0, 3) and (0,)
         a = np.ascontiguousarray(np.reshape(a, (-1, 3) if points else -1), dtype=dtype)
@@ -356,9 +359,10 @@ class TickPacker:
         self._last: tuple[list, tuple, tuple[int, ...], tuple[int, ...], int] | None = None
 
     def pack(self, tk: TickRecord) -> tuple[float, tuple, list[Any], int]:
-        """``pack_tick(tk.canonical())`` in one pass, without the intermediate record: (t_s, meta, buffers,
-        their total length in bytes); meta = (t_s, step, modes, layout), the layout the same object as long
-        as it does not change."""
+        """``tk`` packed for ``unpack_tick``, which gives back ``tk.canonical()``: (t_s, meta, buffers, their
+        total length in bytes); meta = (t_s, step, modes, layout), the layout the same object as long as it does
+        not change. For a tick of canonical dtypes, what ``pack_tick(tk.canonical())`` packs; an array of another
+        numeric dtype goes as it is (``unpack_tick`` converts it)."""
         arrays = _GET_ARRAYS(tk)
         try:
             sig = [(a.__class__, a.dtype, a.shape, a.flags.c_contiguous) for a in arrays]
@@ -370,7 +374,7 @@ class TickPacker:
             if convert:
                 arrays = list(arrays)
                 for k in convert:
-                    arrays[k] = _canonical_array(arrays[k], *_CANON_ARGS[k])
+                    arrays[k] = _sendable(arrays[k], *_CANON_ARGS[k])
             every = (*arrays, *_PAD)
             bufs = [every[k] for k in gather]
         else:
@@ -389,11 +393,11 @@ class TickPacker:
         total = 0
         n = len(arrays)
         for k, (a, args) in enumerate(zip(arrays, _CANON_ARGS, strict=True)):
-            c = _canonical_array(a, *args)
+            c = _sendable(a, *args)
             if c is not a:
                 convert.append(k)
             nbytes = c.nbytes
-            layout.append((args[0].str, c.shape))
+            layout.append((c.dtype.str, c.shape))
             if nbytes:
                 bufs.append(c)
                 gather.append(k)
@@ -406,26 +410,27 @@ class TickPacker:
 
 
 _PACKER = TickPacker()
-#: per array field, ``_canonical_array``'s arguments after the array
+#: per array field, ``_sendable``'s arguments after the array
 _CANON_ARGS = tuple((dtype, name, points, may_be_empty) for name, dtype, _, points, may_be_empty in _CANON)
 
 
 def pack_trusted_tick(tk: TickRecord) -> tuple[float, tuple, list[Any], int]:
-    """``pack_tick(tk.canonical())`` in one pass, without the intermediate record: (t_s, meta, buffers, their
-    total length in bytes) (:meth:`TickPacker.pack`)."""
+    """``tk`` packed for ``unpack_tick``, which gives back ``tk.canonical()``, in one pass without the
+    intermediate record: (t_s, meta, buffers, their total length in bytes) (:meth:`TickPacker.pack`)."""
     return _PACKER.pack(tk)
 
 
-#: layout -> [(field, dtype, shape, offset)] (``unpack_tick``'s; a run has a few layouts, one per pedestrian count)
-_PLANS: dict[tuple, list[tuple[str, np.dtype, tuple, int]]] = {}
+#: layout -> [(field, dtype, shape, offset, canonical dtype or None)] (``unpack_tick``'s; a run has a few layouts,
+#: one per pedestrian count)
+_PLANS: dict[tuple, list[tuple[str, np.dtype, tuple, int, np.dtype | None]]] = {}
 
 
-def _plan(layout: tuple) -> list[tuple[str, np.dtype, tuple, int]]:
+def _plan(layout: tuple) -> list[tuple[str, np.dtype, tuple, int, np.dtype | None]]:
     plan = []
     at = 0
-    for name, (dtype, shape) in zip(_ARRAY_FIELDS, layout, strict=True):
+    for (name, canon, *_), (dtype, shape) in zip(_CANON, layout, strict=True):
         dt = np.dtype(dtype)
-        plan.append((name, dt, tuple(shape), at))
+        plan.append((name, dt, tuple(shape), at, None if dt == canon else canon))
         at += -(-math.prod(shape) * dt.itemsize // 8) * 8
     if len(_PLANS) >= 256:
         _PLANS.clear()
@@ -434,14 +439,15 @@ def _plan(layout: tuple) -> list[tuple[str, np.dtype, tuple, int]]:
 
 
 def unpack_tick(meta: tuple, raw: bytes) -> TickRecord:
-    """The tick :func:`pack_tick` packed, from its meta and the concatenated buffers (the arrays are read-only
-    views of ``raw``)."""
+    """The tick :func:`pack_tick` (or ``pack_trusted_tick``) packed, from its meta and the concatenated buffers: the
+    arrays are read-only views of ``raw``, or their canonical conversion where they were sent in another dtype."""
     t_s, step, modes, layout = meta
     if layout.__class__ is not tuple:
         layout = tuple(layout)
     plan = _PLANS.get(layout) or _plan(layout)
     nd = np.ndarray
-    arrays = {name: nd(shape, dt, raw, at) for name, dt, shape, at in plan}
+    arrays = {name: nd(shape, dt, raw, at) if canon is None else nd(shape, dt, raw, at).astype(canon)
+              for name, dt, shape, at, canon in plan}
     return TickRecord(t_s=t_s, step=step, uav_mode=np.array(modes, dtype=object).reshape(-1), **arrays)
 
 

@@ -40,9 +40,32 @@ def test_pack_tick_round_trips_exactly():
     assert back.equals(n) and back.link_mask.dtype == bool and back.uav_mode.tolist() == n.uav_mode.tolist()
 
 
+def _check_packed(packed: tuple, tk) -> None:
+    """``pack_trusted_tick``'s output unpacks to ``tk.canonical()`` (values, dtypes, shapes); where every array
+    has its canonical dtype, it is what ``pack_tick(tk.canonical())`` packs, byte for byte."""
+    import numpy as np
+
+    t_s, meta, bufs, raw_len = packed
+    canon = tk.canonical()
+    ref_meta, ref_bufs = pack_tick(canon)
+    raw = b"".join(bytes(b) for b in bufs)
+    assert t_s == tk.t_s and raw_len == len(raw) and len(raw) % 8 == 0
+    back = unpack_tick(meta, raw)
+    assert back.equals(canon)
+    for name in type(tk).__dataclass_fields__:
+        a, b = getattr(back, name), getattr(canon, name)
+        if isinstance(b, np.ndarray):
+            assert a.dtype == b.dtype and a.shape == b.shape, name
+    if [d for d, _ in meta[3]] == [d for d, _ in ref_meta[3]]:
+        assert meta == ref_meta and raw == b"".join(bytes(b) for b in ref_bufs)
+    else:
+        assert [s for _, s in meta[3]] == [s for _, s in ref_meta[3]] and meta[:3] == ref_meta[:3]
+
+
 def test_trusted_packing_is_canonical_then_pack():
-    """``pack_trusted_tick`` (the loop's ticks) packs what ``pack_tick(tk.canonical())`` packs, from raw dtypes:
-    float32 actions, int32 ids, a 1-D action, Python lists, empty pedestrian arrays, read-only arrays."""
+    """``pack_trusted_tick`` (the loop's ticks) packs what unpacks to ``tk.canonical()``, from raw dtypes:
+    float32 actions, int32 ids, a 1-D action, Python lists, empty pedestrian arrays, read-only arrays, and what
+    it converts itself (lists, Fortran order, big-endian); canonical ticks byte for byte as pack_tick."""
     import dataclasses
 
     import numpy as np
@@ -57,23 +80,20 @@ def test_trusted_packing_is_canonical_then_pack():
         dataclasses.replace(ticks[2], uav_pos=np.asfortranarray(np.asarray(ticks[2].uav_pos)),
                             uav_mode=np.array([str(m) for m in ticks[2].uav_mode])),
         dataclasses.replace(ticks[3], pd_xyz=np.zeros(0), pd_ids=np.zeros(0)),
+        dataclasses.replace(ticks[0], uav_vel=np.asarray(ticks[0].uav_vel, ">f8"),
+                            qos=np.asarray(ticks[0].qos, np.float16),
+                            link_mask=np.asarray(ticks[0].link_mask, np.uint8),
+                            serving_antenna=np.asarray(ticks[0].serving_antenna, np.float32)),
         ticks[4],
+        ticks[0].normalized(),
     ]
     for tk in variants:
-        t_s, meta, bufs, raw_len = pack_trusted_tick(tk)
-        ref_meta, ref_bufs = pack_tick(tk.canonical())
-        assert t_s == tk.t_s and meta == ref_meta
-        raw = b"".join(bytes(b) for b in bufs)
-        assert raw == b"".join(bytes(b) for b in ref_bufs) and raw_len == len(raw)
+        _check_packed(pack_trusted_tick(tk), tk)
     # a stream through one packer: each variant repeated (the cached plan, converting the same fields), then the
     # next one (a new plan); the layout object is kept while it holds
     packer = TickPacker()
     for tk in [v for v in variants for _ in range(3)] + variants[::-1]:
-        t_s, meta, bufs, raw_len = packer.pack(tk)
-        ref_meta, ref_bufs = pack_tick(tk.canonical())
-        assert t_s == tk.t_s and meta == ref_meta
-        raw = b"".join(bytes(b) for b in bufs)
-        assert raw == b"".join(bytes(b) for b in ref_bufs) and raw_len == len(raw)
+        _check_packed(packer.pack(tk), tk)
     a, b = variants[0], dataclasses.replace(variants[0], t_s=variants[0].t_s + 1)
     assert packer.pack(a)[1][3] is packer.pack(b)[1][3]
 
