@@ -486,6 +486,15 @@ def _tick_messages(stamp: np.ndarray, parts: np.ndarray, part_at: np.ndarray, po
     return out, end_tf, end_gps, at
 
 
+def _warm_up() -> None:
+    """Call the kernel once on writable arrays (the writer process's and the inline writer's ticks): numba loads
+    (or compiles) it now, at the recorder's start, rather than at its first tick."""
+    f, i = np.zeros((1, 3)), np.zeros((1, 1), np.int64)
+    u8, one = np.zeros(1, np.uint8), np.zeros(1)
+    _tick_messages(u8, u8, np.zeros(7, np.int64), f, one, one, one, one, one, f, f, f, i, i.astype(bool),
+                   np.zeros(1, np.int64), one, -5.0, 25.0)
+
+
 def _timestamp(sec: int, nsec: int) -> bytes:
     """A serialized google.protobuf.Timestamp (fields left out when 0)."""
     return (b"\x08" + _varint(sec) if sec else b"") + (b"\x10" + _varint(nsec) if nsec else b"")
@@ -501,6 +510,8 @@ class TickEncoder:
         self.antenna_xyz = np.ascontiguousarray(scene.antenna_xyz(), dtype=np.float64)
         self._n = -1
         self._to_wgs = frame._to_wgs.transform  # GeoFrame.to_wgs84 without its conversions (float arrays here)
+        _warm_up()
+
 
     def _templates(self, n: int) -> None:
         self._n = n
@@ -525,7 +536,7 @@ class TickEncoder:
         parts.append(head.SerializeToString())
         head.thickness = 3.0
         parts.append(head.SerializeToString())
-        self._parts = np.frombuffer(b"".join(parts), np.uint8)
+        self._parts = np.frombuffer(bytearray(b"".join(parts)), np.uint8)
         self._part_at = np.cumsum([0] + [len(p) for p in parts], dtype=np.int64)
         # /scene/uavs: per UAV its entity's fixed fields (all but the timestamp and the label) and the label's
         # fixed fields (all but the text, its last field)
@@ -570,7 +581,7 @@ class TickEncoder:
         lon, lat = self._to_wgs(pos[:, 0], pos[:, 1])
         lo, hi = SINR_COLOR_RANGE_DB
         buf, end_tf, end_gps, end = _tick_messages(
-            np.frombuffer(stamp, np.uint8), self._parts, self._part_at, pos, np.array(qz), np.array(qw),
+            np.frombuffer(bytearray(stamp), np.uint8), self._parts, self._part_at, pos, np.array(qz), np.array(qw),
             np.atleast_1d(lat), np.atleast_1d(lon), pos[:, 2] + self.frame.alt0_m, tick.gd_xyz, tick.pd_xyz,
             self.antenna_xyz, tick.link_dev, tick.link_mask, tick.serving_antenna, tick.sinr_ub_db, lo, hi - lo)
         data = buf[:end].tobytes()

@@ -204,7 +204,7 @@ class _Server:
                 if len(buf) - first < n + n_raw:
                     break
                 batch = pickle.loads(bytes(buf[first:first + n]))
-                raw = bytes(buf[first + n:first + n + n_raw])
+                raw = buf[first + n:first + n + n_raw]  # (a bytearray: the tick's arrays are writable views of it)
                 at = first + n + n_raw
                 for op in batch:
                     if not self.apply(op, raw):
