@@ -176,6 +176,8 @@ def _cloud_layout() -> bytes:
 
 _CLOUD_LAYOUT = _cloud_layout()
 _CLOUD_DATA_TAG = _tag(PointCloud, "data")
+_CLOUD_STAMP_TAG = _tag(PointCloud, "timestamp")
+assert [POINT_DTYPE.fields[c][1] for c in ("x", "y", "z", "id")] == [0, 8, 16, 24]
 
 
 def point_cloud(ns: int, xyz: np.ndarray, ids: np.ndarray) -> bytes:
@@ -183,14 +185,14 @@ def point_cloud(ns: int, xyz: np.ndarray, ids: np.ndarray) -> bytes:
 
     Assembled from its serialized parts in field order (timestamp, the fixed layout, data): the bytes protobuf
     gives for the whole message."""
-    stamp = PointCloud()
-    _stamp(stamp.timestamp, ns)
-    buf = np.empty(len(xyz), POINT_DTYPE)
-    if len(xyz):
-        buf["x"], buf["y"], buf["z"] = xyz[:, 0], xyz[:, 1], xyz[:, 2]
-        buf["id"] = ids
-    data = buf.tobytes()
-    return stamp.SerializeToString() + _CLOUD_LAYOUT + (_len_field(_CLOUD_DATA_TAG, data) if data else b"")
+    k = len(xyz)
+    stamp = _len_field(_CLOUD_STAMP_TAG, _timestamp(*divmod(ns, 1_000_000_000)))
+    if not k:
+        return stamp + _CLOUD_LAYOUT
+    buf = np.empty(k * POINT_DTYPE.itemsize, np.uint8)  # the points' x, y, z and id, as two strided views
+    np.ndarray((k, 3), np.float64, buf, 0, (POINT_DTYPE.itemsize, 8))[...] = xyz
+    np.ndarray((k,), np.uint32, buf, 24, (POINT_DTYPE.itemsize,))[...] = ids
+    return stamp + _CLOUD_LAYOUT + _len_field(_CLOUD_DATA_TAG, buf.tobytes())
 
 
 def decode_point_cloud(data: bytes) -> tuple[np.ndarray, np.ndarray]:
