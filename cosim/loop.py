@@ -152,6 +152,18 @@ def _pkg_versions() -> dict[str, str]:
     return out
 
 
+def _frame_records(log: list) -> list[tuple[str, tuple[int, ...], bytes, tuple[int, ...]]]:
+    """The fleet's frame log (``Frame``s and ``FrameBatch``es) as ``Recorder.write_mavlink_datagrams`` takes it."""
+    out = []
+    for rec in log:
+        direction = "to_uav" if rec.direction == "in" else "from_uav"
+        if hasattr(rec, "ends"):  # a FrameBatch: the frames of one datagram
+            out.append((direction, rec.sysids, rec.data, rec.ends))
+        else:
+            out.append((direction, (rec.sysid,), rec.data, (len(rec.data),)))
+    return out
+
+
 class CoSimulation:
     """One run: env + policy + MAVLink fleet + recorder (see the module doc). Use as a context manager."""
 
@@ -265,10 +277,9 @@ class CoSimulation:
         self.last_record = self.tick_record(action, rewards, infos, cmds, soc=soc)
         if self.recorder is not None:
             self.recorder.write_tick(self.last_record, trusted=True)  # built by tick_record: shapes hold
-            self.recorder.write_mavlink_frames(env.t_s, [("to_uav" if fr.direction == "in" else "from_uav", fr.sysid,
-                                                          fr.data) for fr in self.fleet.drain_frames()])
+            self.recorder.write_mavlink_datagrams(env.t_s, _frame_records(self.fleet.drain_frame_log()))
         else:
-            self.fleet.drain_frames()
+            self.fleet.drain_frame_log()
         self.tick += 1
         return bool(env.agents)
 

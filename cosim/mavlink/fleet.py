@@ -58,6 +58,22 @@ class Frame(NamedTuple):
     data: bytes
 
 
+class FrameBatch(NamedTuple):
+    """Frames that arrived in one datagram (the policy's per-tick frames), logged as one record."""
+
+    t_wall: float
+    direction: str  # "in"
+    transport: str
+    sysids: tuple[int, ...]  # per frame, as ``Frame.sysid``
+    data: bytes  # the frames back to back
+    ends: tuple[int, ...]  # each frame's end offset in ``data``
+
+    def frames(self) -> list[Frame]:
+        starts = (0, *self.ends[:-1])
+        return [Frame(self.t_wall, self.direction, self.transport, s, self.data[a:b])
+                for s, a, b in zip(self.sysids, starts, self.ends, strict=True)]
+
+
 @dataclass(frozen=True)
 class FleetCommands:
     """What the vehicles ask of the env this tick. Arrays are indexed by UAV (sysid - sysid_base)."""
@@ -345,6 +361,16 @@ class Fleet:
 
     def drain_frames(self) -> list[Frame]:
         """Frames in and out since the last call (oldest first)."""
+        out: list[Frame] = []
+        for rec in self.drain_frame_log():
+            if rec.__class__ is FrameBatch:
+                out.extend(rec.frames())
+            else:
+                out.append(rec)
+        return out
+
+    def drain_frame_log(self) -> list[Frame | FrameBatch]:
+        """:meth:`drain_frames` as logged: the frames of a datagram of policy frames as one :class:`FrameBatch`."""
         if self._frames is None:
             return []
         out = list(self._frames)
@@ -354,9 +380,7 @@ class Fleet:
     def _record(self, direction: str, tr: str, sysid: int, data: bytes) -> None:
         fr = self._frames
         if fr is not None:
-            if len(fr) == fr.maxlen:
-                self.counters["frames_overflow"] += 1
-            fr.append(Frame(self._clock(), direction, tr, sysid, bytes(data)))
+            self._log(fr, Frame(self._clock(), direction, tr, sysid, bytes(data)))
 
     # -------------------------------------------------------------- I/O
     def poll(self) -> None:
@@ -421,22 +445,13 @@ class Fleet:
                 continue
             rows, values = batch
             start = 0
+            kept: list[tuple[int, int, int]] = []  # (start, end, logged sysid) of the frames not our own echo
             for k, (end, sysid, compid, target, target_comp, code) in enumerate(rows):
-                raw = data[start:end] if start or end != len(data) else data
-                start = end
+                begin, start = start, end
                 if sysid in by_sysid:
                     stats.own_echo += 1
                     continue
-                stats.rx_frames += 1
-                if wall is None:
-                    wall = self._clock()
-                if addr is not None:
-                    tr.note_client(addr, wall)
-                if frames is not None:
-                    if len(frames) == frames.maxlen:
-                        self.counters["frames_overflow"] += 1
-                    # (tuple.__new__: the Frame its constructor builds, without a Python-level call)
-                    frames.append(_tuple_new(Frame, (wall, "in", name, target if target in by_sysid else 0, raw)))
+                kept.append((begin, end, target if target in by_sysid else 0))
                 src = sources.get((sysid, compid))
                 if src is None:
                     src = sources[(sysid, compid)] = Source(name, sysid, compid)
@@ -454,12 +469,38 @@ class Fleet:
                     if not v.set_power_split(values[k, :n_power], src):
                         self.counters["splits_rejected"] += 1
                 else:  # anything else: the general handlers decide (and refuse what they refuse)
-                    _, _, mname, m = _lean_fields(raw)
+                    _, _, mname, m = _lean_fields(data[begin:end])
                     if mname == _TUNNEL_NAME:
                         if not v.handle_power_split(m.payload[:min(m.payload_length, len(m.payload))], src):
                             self.counters["splits_rejected"] += 1
                     elif not v.handle_setpoint(m, src):
                         self.counters["setpoints_rejected"] += 1
+            if not kept:
+                continue
+            stats.rx_frames += len(kept)
+            if wall is None:
+                wall = self._clock()
+            if addr is not None:
+                tr.note_client(addr, wall)
+            if frames is not None:  # the frame log: the datagram as one record when all of it is logged
+                if len(kept) == 1:
+                    begin, end, tgt = kept[0]
+                    rec = _tuple_new(Frame, (wall, "in", name, tgt, data if end - begin == len(data) else
+                                             data[begin:end]))
+                    self._log(frames, rec)
+                elif len(kept) == len(rows):
+                    self._log(frames, _tuple_new(FrameBatch, (wall, "in", name, tuple([k[2] for k in kept]), data,
+                                                              tuple([k[1] for k in kept]))))
+                else:
+                    for begin, end, tgt in kept:
+                        self._log(frames, _tuple_new(Frame, (wall, "in", name, tgt, data[begin:end])))
+
+    def _log(self, frames: deque, rec: Frame | FrameBatch) -> None:
+        """Append to the frame log; counts the frames of the oldest record when a full log drops it."""
+        if len(frames) == frames.maxlen:
+            old = frames[0]
+            self.counters["frames_overflow"] += len(old.ends) if old.__class__ is FrameBatch else 1
+        frames.append(rec)
 
     def _dispatch(self, tr: Transport, addr: Address | None, sysid: int, compid: int, name: str, msg: Any,
                   raw: bytes | bytearray) -> None:

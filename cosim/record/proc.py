@@ -12,6 +12,7 @@ operations, applied in order to one
 - ``("tick", ns, meta)`` (at most one per message; ``sink.pack_tick``: its arrays are the raw bytes; the
   meta's layout is None when it is the previous tick's),
   ``("mav", ns, t_s, topic, sysid, raw)``, ``("mavs", ns, t_s, [(topic, sysid, raw), ...])`` (frames of one time),
+  ``("mavd", ns, t_s, [(topic, (sysid, ...), data, (end, ...)), ...])`` (datagrams of frames of one time),
   ``("log", ns, text, level, name)``
 - ``("flush", token)``: close the chunk and flush the file; answered ``("ack", token)`` unless token is None
 - ``("mirror", on)``: from now on also send every message back, ``("mirror", [(topic, ns, payload), ...])``
@@ -140,6 +141,8 @@ class _Server:
                 self.sink.tick(unpack_tick(meta, raw), op[1])  # type: ignore[union-attr]
             elif kind == "mavs":
                 self.sink.mavlink_frames(*op[1:])  # type: ignore[union-attr]
+            elif kind == "mavd":
+                self.sink.mavlink_datagrams(*op[1:])  # type: ignore[union-attr]
             elif kind == "mav":
                 self.sink.mavlink(*op[1:])  # type: ignore[union-attr]
             elif kind == "log":

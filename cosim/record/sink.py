@@ -272,6 +272,11 @@ class FileSink:
     def mavlink(self, ns: int, t_s: float, topic: str, sysid: int, raw: bytes) -> None:
         self._add(topic, ns, fx.mavlink_json(ns, t_s, sysid, raw))
 
+    def mavlink_datagrams(self, ns: int, t_s: float,
+                          datagrams: list[tuple[str, tuple[int, ...], bytes, tuple[int, ...]]]) -> None:
+        """:meth:`mavlink_frames` of the frames of each (topic, sysid per frame, bytes, frame end offsets)."""
+        self.mavlink_frames(ns, t_s, split_datagrams(datagrams))
+
     def mavlink_frames(self, ns: int, t_s: float, frames: list[tuple[str, int, bytes]]) -> None:
         """``mavlink(ns, t_s, topic, sysid, raw)`` for each (topic, sysid, raw), in order."""
         self._add_all(ns, [(topic, data, None) for (topic, _, _), data in
@@ -303,6 +308,18 @@ class FileSink:
             self.flush()
         finally:
             self.file.close()
+
+
+def split_datagrams(datagrams: list[tuple[str, tuple[int, ...], bytes, tuple[int, ...]]]
+                    ) -> list[tuple[str, int, bytes]]:
+    """(topic, sysid, raw) per frame of datagrams given as (topic, sysid per frame, bytes, frame end offsets)."""
+    out = []
+    for topic, sysids, data, ends in datagrams:
+        start = 0
+        for sysid, end in zip(sysids, ends, strict=True):
+            out.append((topic, sysid, data[start:end]))
+            start = end
+    return out
 
 
 # --- carrying ticks to the writer process -------------------------------------------------------------

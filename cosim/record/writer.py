@@ -382,6 +382,50 @@ class Recorder:
                 if self._busy == 0 and self._pending_signal is not None:
                     self._deliver_signal()
 
+    def write_mavlink_datagrams(self, t_s: float,
+                                datagrams: Iterable[tuple[str, Sequence[int], bytes, Sequence[int]]]) -> None:
+        """Record MAVLink frames that travelled together at ``t_s``: per datagram (direction, the sysid of each
+        frame, the frames back to back, each frame's end offset), in order. The same records as
+        :meth:`write_mavlink_frames` of the frames, split where they are written (the policy's frames of a tick go
+        as one datagram)."""
+        ns, t = ns_of(t_s), float(t_s)
+        topics = rt.MAVLINK_TOPICS
+        batch = []
+        held = 0
+        for direction, sysids, data, ends in datagrams:
+            topic = topics.get(direction)
+            if topic is None:
+                raise ValueError(f"direction: expected one of {sorted(topics)}, got {direction!r}")
+            sysids, ends, data = tuple(int(s) for s in sysids), tuple(int(e) for e in ends), bytes(data)
+            if (len(sysids) != len(ends) or not ends or ends[-1] != len(data)
+                    or any(b <= a for a, b in zip((0, *ends[:-1]), ends, strict=True))):
+                raise ValueError(f"a datagram of {len(data)} bytes: expected one sysid per frame and increasing frame "
+                                 f"ends up to its length, got sysids {list(sysids)} and ends {list(ends)}")
+            batch.append((topic, sysids, data, ends))
+            held += len(ends)
+        if not batch:
+            return
+        main = get_ident() == self._main  # (``_enter`` / ``_leave`` written out: this runs every tick)
+        if main:
+            self._busy += 1
+        try:
+            with self._lock:
+                if self._closed or (self._proc is not None and self._proc.error is not None):
+                    self._check_open()
+                if self._sink is not None:
+                    self._sink.mavlink_datagrams(ns, t, batch)
+                else:
+                    self._pending.append(("mavd", ns, t, batch))  # they go with the next tick (or flush)
+                    self._held += held
+                    if self._held >= _MAX_PENDING:
+                        self._handoff()
+                self._dirty = True
+        finally:
+            if main:
+                self._busy -= 1
+                if self._busy == 0 and self._pending_signal is not None:
+                    self._deliver_signal()
+
     def write_log(self, t_s: float, text: str, level: str = "info", name: str = "cosim") -> None:
         """Record a line on ``/log`` (foxglove.Log); ``level`` is debug/info/warning/error/fatal."""
         if level not in LOG_LEVELS:

@@ -367,3 +367,38 @@ def test_publish_state_copies_checks_and_takes_the_course() -> None:
             with pytest.raises(ValueError, match=what):
                 f.publish_state(21.0, **args)
             assert np.array_equal(f.state.pos, before) and f.state.t_sim == 20.0  # nothing taken from a bad state
+
+
+def test_the_frame_log_keeps_a_policy_datagram_as_one_record() -> None:
+    """A tick's policy datagram is one ``FrameBatch`` in the log (``drain_frames`` still gives its frames one by
+    one); a datagram with our own echo in it is logged frame by frame without the echo; a full log counts the
+    frames of the record it drops."""
+    from cosim.mavlink import wire
+    from cosim.mavlink.fleet import Frame, FrameBatch
+
+    f, link = start(n_power=2)
+    with f:
+        f.drain_frames()
+        link.send_actions(np.ones((3, 3)), np.full((3, 2), 0.5))
+        data = link._tr.to_fleet[0]
+        f.poll()
+        log = f.drain_frame_log()
+        assert [r.__class__ for r in log] == [FrameBatch]
+        batch = log[0]
+        assert batch.data == data and batch.sysids == (1, 1, 2, 2, 3, 3)
+        assert [fr.data for fr in batch.frames()] == [fr for fr, _ in wire.decode_lean_many(data)]
+        echo = mavlink2.MAVLink_set_position_target_local_ned_message(
+            0, 2, 1, 1, 3527, 0, 0, 0, 1.0, 0, 0, 0, 0, 0, 0, 0).pack(mavlink2.MAVLink(None, 1, 1))
+        sp = wire.decode_lean_many(data)[0][0]
+        f.feed_datagram("policy", sp + echo + sp)
+        log = f.drain_frame_log()
+        assert all(r.__class__ is Frame for r in log) and [r.data for r in log] == [sp, sp]
+        assert f.stats["policy"]["own_echo"] == 1
+    f2 = Fleet(FRAME, HOME3, n_power=2, record_limit=2)
+    with f2:
+        link2 = f2.policy_link()
+        f2.publish_state(0.0, HOME3, np.zeros((3, 3)), np.ones(3))
+        for _ in range(3):
+            link2.send_actions(np.ones((3, 3)), np.full((3, 2), 0.5))
+            f2.poll()
+        assert f2.counters["frames_overflow"] == 6  # the first tick's record: its six frames

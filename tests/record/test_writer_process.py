@@ -226,3 +226,58 @@ def test_inline_writer_and_bad_writer_name(tmp_path):
     assert open_log(tmp_path / "i.mcap").ticks == 3
     with pytest.raises(ValueError, match="writer"):
         Recorder(tmp_path / "x.mcap", frame=FRAME, static=scene, writer="thread")
+
+
+def test_mavlink_datagrams_write_the_frames_file(tmp_path):
+    """``write_mavlink_datagrams`` (the loop's call: the policy's frames of a tick as one datagram) writes the file
+    ``write_mavlink_frames`` of the same frames writes, inline and through the writer process; bad datagrams are
+    refused with what was expected."""
+    import itertools
+    import random
+
+    from .helpers import heartbeat, setpoint
+
+    scene = synthetic_scene()
+    ticks = list(synthetic_ticks(30, scene))
+    rng = random.Random(4)
+    frames = [[("to_uav" if rng.random() < 0.7 else "from_uav", rng.randrange(1, 5),
+                (setpoint if j % 3 else heartbeat)(j, k)) for j in range(rng.randrange(0, 9))]
+              for k in range(len(ticks))]
+
+    def grouped(fr):  # consecutive frames of one direction as one datagram, sometimes split further
+        out = []
+        for d, sysid, raw in fr:
+            if out and out[-1][0] == d and rng.random() < 0.8:
+                out[-1][1].append(sysid)
+                out[-1][2].append(raw)
+            else:
+                out.append((d, [sysid], [raw]))
+        return [(d, s, b"".join(r), list(itertools.accumulate(len(x) for x in r))) for d, s, r in out]
+
+    def write(path, writer, datagrams):
+        with Recorder(path, frame=FRAME, static=scene, flush_interval_s=None, writer=writer) as rec:
+            for tk, fr in zip(ticks, frames, strict=True):
+                rec.write_tick(tk, trusted=True)
+                if datagrams:
+                    rec.write_mavlink_datagrams(tk.t_s, grouped(fr))
+                else:
+                    rec.write_mavlink_frames(tk.t_s, fr)
+        return path.read_bytes()
+
+    ref = write(tmp_path / "ref.mcap", "inline", False)
+    assert write(tmp_path / "d_inline.mcap", "inline", True) == ref
+    assert write(tmp_path / "d_process.mcap", "process", True) == ref
+    counts = {t.topic: t.count for t in open_log(tmp_path / "d_process.mcap").topics}
+    assert counts["/mavlink/to_uav"] == sum(d == "to_uav" for fr in frames for d, _, _ in fr) > 0
+
+    rec = Recorder(tmp_path / "bad.mcap", frame=FRAME, static=scene, flush_interval_s=None)
+    frame = setpoint(0, 0)
+    for bad, what in (((("sideways", [1], frame, [len(frame)]),), "sideways"),
+                      ((("to_uav", [1, 2], frame, [len(frame)]),), "one sysid per frame"),
+                      ((("to_uav", [1], frame, [len(frame) - 1]),), "increasing frame ends"),
+                      ((("to_uav", [1, 2], frame, [5, 5]),), "increasing frame ends"),
+                      ((("to_uav", [], b"", []),), "one sysid per frame")):
+        with pytest.raises(ValueError, match=what):
+            rec.write_mavlink_datagrams(0.0, bad)
+    rec.close()
+    assert {t.topic: t.count for t in open_log(tmp_path / "bad.mcap").topics}.get("/mavlink/to_uav", 0) == 0
