@@ -382,7 +382,8 @@ class TickPacker:
         numeric dtype goes as it is (``unpack_tick`` converts it)."""
         arrays = _GET_ARRAYS(tk)
         try:
-            sig = [(a.__class__, a.dtype, a.shape, a.flags.c_contiguous) for a in arrays]
+            # (shape and strides equal to a tick's that was C-contiguous say this one is: no flags object per array)
+            sig = [(a.__class__, a.dtype, a.shape, a.strides) for a in arrays]
         except AttributeError:  # a list or a scalar: no signature to compare
             sig = None
         last = self._last  # (one read: another thread may replace it)

@@ -17,6 +17,7 @@ from __future__ import annotations
 import atexit
 import contextlib
 import fcntl
+import operator
 import os
 import signal
 import subprocess
@@ -49,6 +50,7 @@ __all__ = ["LIBRARY", "Recorder", "RecorderClosedError", "RecorderError", "insta
 
 WRITERS = ("process", "inline")
 _PIPE_BYTES = 1 << 20  # the hand-off pipe's capacity (Linux): ~100 paper-scale ticks of slack for the writer
+_lt = operator.lt
 _MAX_PENDING = 512  # MAVLink frames / log lines held back for the next tick's hand-off before they go alone
 
 
@@ -396,9 +398,11 @@ class Recorder:
             topic = topics.get(direction)
             if topic is None:
                 raise ValueError(f"direction: expected one of {sorted(topics)}, got {direction!r}")
-            sysids, ends, data = tuple(int(s) for s in sysids), tuple(int(e) for e in ends), bytes(data)
+            sysids, ends = tuple(map(int, sysids)), tuple(map(int, ends))
+            if data.__class__ is not bytes:
+                data = bytes(data)
             if (len(sysids) != len(ends) or not ends or ends[-1] != len(data)
-                    or any(b <= a for a, b in zip((0, *ends[:-1]), ends, strict=True))):
+                    or not all(map(_lt, (0, *ends[:-1]), ends))):
                 raise ValueError(f"a datagram of {len(data)} bytes: expected one sysid per frame and increasing frame "
                                  f"ends up to its length, got sysids {list(sysids)} and ends {list(ends)}")
             batch.append((topic, sysids, data, ends))
