@@ -321,6 +321,7 @@ class Fleet:
         names = self._owner_names
         have_state = self.state.have_state
         offboard, control_policy = Mode.OFFBOARD, Control.POLICY
+        offboard_name = PX4_NAMES[offboard]  # (an Enum's hash is a Python-level call: looked up once)
         vels, ctrl, armed, modes, owners = [], [], [], [], []
         for v in self.vehicles:  # one pass over the vehicles
             o, mode = v.owner, v.mode
@@ -331,11 +332,12 @@ class Fleet:
                             else v.command_velocity())
                 ctrl.append(control_policy)
                 armed.append(True)
+                modes.append(offboard_name)
             else:
                 vels.append(v.command_velocity())
                 ctrl.append(v.control)
                 armed.append(v.armed)
-            modes.append(PX4_NAMES[mode])
+                modes.append(PX4_NAMES[mode])
             if o is None:
                 owners.append(None)
             else:
