@@ -187,20 +187,26 @@ class CoSimulation:
                            endpoints=endpoints, signing=cfg.signing, n_power=self.env.m,
                            allow_remote=cfg.allow_remote)
         self.link = self.fleet.policy_link()
-        self._engage()
         self.recorder = None
         self.live = None
-        if cfg.out is not None:
-            self.recorder = self._open_recorder(cfg.out)
-            if cfg.foxglove_port is not None:
-                from cosim.record.live import FoxgloveLive
+        try:
+            if cfg.out is not None:
+                self.recorder = self._open_recorder(cfg.out)
+                if cfg.foxglove_port is not None:
+                    from cosim.record.live import FoxgloveLive
 
-                self.live = FoxgloveLive(self.recorder.channel_specs(), port=cfg.foxglove_port)
-                self.recorder.mirror = self.live
-        elif cfg.foxglove_port is not None:
-            from cosim.errors import CosimError
+                    self.live = FoxgloveLive(self.recorder.channel_specs(), port=cfg.foxglove_port)
+                    self.recorder.mirror = self.live
+            elif cfg.foxglove_port is not None:
+                from cosim.errors import CosimError
 
-            raise CosimError("the live view serves the recorded topics: drop --no-record", field="--foxglove")
+                raise CosimError("the live view serves the recorded topics: drop --no-record", field="--foxglove")
+            # after the recorder's start (a writer process: ~0.5 s): the engage's poll sends the UDP telemetry that
+            # fell due meanwhile, so the first tick does not carry a burst of every stream of every vehicle
+            self._engage()
+        except BaseException:
+            self.close()  # no writer process, socket or SUMO left behind
+            raise
         self.tick = 0
         self._ids: dict[str, int] = {}
         self._pd_key: tuple | None = None  # (slot ids, mask bytes, n_gd, (slots, record ids, device map)) of last tick
@@ -224,12 +230,12 @@ class CoSimulation:
                                                                if self.env.current.scenario.name in self.env.map_names
                                                                else self.env.map_names[0]})
         self.fleet.reset(self.env.pos.copy())
-        self._engage()
         self.tick = 0
         if out is not None:
             self.recorder = self._open_recorder(out)
             if self.live is not None:
                 self.recorder.mirror = self.live
+        self._engage()  # (after the recorder's start, as in __init__)
 
     def _open_recorder(self, out: Path):
         from cosim.record import Recorder
