@@ -436,6 +436,7 @@ class Fleet:
         sources: dict[tuple[int, int], Source] = {}
         wall = None  # one clock reading for the poll's lean frames (the frame log's wall stamp)
         now = None  # and one of the link's clock (the setpoints' receipt time)
+        velocity, split, ignored, autopilot = LEAN_VELOCITY, LEAN_SPLIT, LEAN_IGNORED, px4.VEHICLE_COMPID
         for data, addr in datagrams:
             stats.rx_datagrams += 1
             batch = lean(data, n_power)
@@ -446,29 +447,35 @@ class Fleet:
                                    msg.get_msgbuf())
                 continue
             rows, values = batch
+            vel_rows, split_rows = values[:, :3], values[:, :n_power]  # (a row of each: one index, no slice)
             start = 0
             kept: list[tuple[int, int, int]] = []  # (start, end, logged sysid) of the frames not our own echo
+            last = None  # the sender of the frame before, and its Source (a datagram has one sender, most often)
             for k, (end, sysid, compid, target, target_comp, code) in enumerate(rows):
                 begin, start = start, end
                 if sysid in by_sysid:
                     stats.own_echo += 1
                     continue
                 kept.append((begin, end, target if target in by_sysid else 0))
-                src = sources.get((sysid, compid))
-                if src is None:
-                    src = sources[(sysid, compid)] = Source(name, sysid, compid)
-                if code == LEAN_IGNORED:  # a TUNNEL of another payload type
+                if last is None or last[0] != sysid or last[1] != compid:
+                    src = sources.get((sysid, compid))
+                    if src is None:
+                        src = sources[(sysid, compid)] = Source(name, sysid, compid)
+                    last = (sysid, compid, src)
+                else:
+                    src = last[2]
+                if code == ignored:  # a TUNNEL of another payload type
                     continue
                 # PX4's target rule (``_targets``, no broadcast for these two): compid 1 or 0, a sysid of ours
-                v = by_sysid.get(target) if target_comp in (0, px4.VEHICLE_COMPID) else None
+                v = by_sysid.get(target) if target_comp == autopilot or target_comp == 0 else None
                 if v is None:
                     stats.wrong_target += 1
-                elif code == LEAN_VELOCITY:
+                elif code == velocity:
                     if now is None:
                         now = self._link_now(name)
-                    v.set_velocity_setpoint(values[k, :3], src, now)
-                elif code == LEAN_SPLIT:
-                    if not v.set_power_split(values[k, :n_power], src):
+                    v.set_velocity_setpoint(vel_rows[k], src, now)
+                elif code == split:
+                    if not v.set_power_split(split_rows[k], src):
                         self.counters["splits_rejected"] += 1
                 else:  # anything else: the general handlers decide (and refuse what they refuse)
                     _, _, mname, m = _lean_fields(data[begin:end])
