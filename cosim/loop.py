@@ -258,8 +258,13 @@ class CoSimulation:
 
     def _publish(self, soc: np.ndarray | None = None) -> None:
         env = self.env
-        ground = env.current.world.dsm.ground_at(env.pos[:, 0], env.pos[:, 1], outside=None)
-        self.fleet.publish_state(env.t_s, env.pos, env.vel, env.energy.soc if soc is None else soc, ground_z_m=ground)
+        # the ground under the UAVs, looked up when landing detection asks for it (not on most ticks)
+        self.fleet.publish_state(env.t_s, env.pos, env.vel, env.energy.soc if soc is None else soc,
+                                 ground_z_m=self._ground_at)
+
+    def _ground_at(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """The current map's ground height at (x, y), the nearest edge cell off the grid."""
+        return self.env.current.world.dsm.ground_at(x, y, outside=None)
 
     # -- the loop -------------------------------------------------------------------------------
     def step(self) -> bool:

@@ -276,12 +276,13 @@ class Fleet:
 
     def publish_state(self, t_sim_s: float, pos_enu: np.ndarray, vel_enu: np.ndarray, battery_frac: np.ndarray,
                       *, battery_voltage_v: np.ndarray | None = None, heading_rad: np.ndarray | None = None,
-                      ground_z_m: np.ndarray | None = None) -> None:
+                      ground_z_m: np.ndarray | Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None) -> None:
         """The env's latest state: positions and velocities (n, 3) ENU, battery fraction (n,) in [0, 1].
 
         ``heading_rad``: compass heading (0 north, clockwise); default: the course when moving faster
         than 0.3 m/s, else unchanged. ``ground_z_m``: ground height under each UAV for landing
-        detection; default: its home height.
+        detection, or a function ``(x, y) -> z`` evaluated at these positions when landing detection first needs it
+        (most ticks it does not); default: its home height.
         """
         st = self.state
         n = self.n
@@ -290,7 +291,8 @@ class Fleet:
         asf = np.asarray
         pos, vel, bat = asf(pos_enu, float).reshape(n, 3), asf(vel_enu, float).reshape(n, 3), asf(battery_frac, float)
         # copies (the state keeps its own), the finiteness check and the course, in one compiled pass
-        ground = st.ground_z if ground_z_m is None else asf(ground_z_m, float).reshape(n)
+        lazy_ground = callable(ground_z_m)
+        ground = st._ground_z if ground_z_m is None or lazy_ground else asf(ground_z_m, float).reshape(n)
         heading = st.heading if heading_rad is None else asf(heading_rad, float).reshape(n)
         out = _state_in(pos, vel, bat.reshape(n), ground, heading, heading_rad is None, _HEADING_MIN_SPEED)
         bad = out[5]
@@ -310,7 +312,9 @@ class Fleet:
         st.t_sim = float(t_sim_s)
         st.pos, st.vel, st.battery = out[0], out[1], out[2]
         st.voltage = voltage  # None: default_voltage(bat), when telemetry asks
-        if ground_z_m is not None:
+        if lazy_ground:
+            st.ground_from(ground_z_m)  # type: ignore[arg-type]
+        elif ground_z_m is not None:
             st.ground_z = out[3]
         st.heading = out[4]
         st.have_state = True

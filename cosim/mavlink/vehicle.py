@@ -154,6 +154,26 @@ class FleetState:
         self._geo = None
 
     @property
+    def ground_z(self) -> np.ndarray:
+        """Ground height under each UAV, m: the published one, or what the published ground function gives at the
+        published positions, evaluated when first asked (only landing detection needs it)."""
+        fn = self._ground_fn
+        if fn is not None:
+            z = np.array(fn(self.pos[:, 0], self.pos[:, 1]), dtype=float).reshape(self.n)
+            if not np.isfinite(z).all():
+                raise ValueError("publish_state: non-finite ground_z_m (from its ground function)")
+            self._ground_z, self._ground_fn = z, None
+        return self._ground_z
+
+    @ground_z.setter
+    def ground_z(self, z: np.ndarray) -> None:
+        self._ground_z, self._ground_fn = z, None
+
+    def ground_from(self, fn: Callable[[np.ndarray, np.ndarray], np.ndarray]) -> None:
+        """Take the ground from ``fn(x, y)`` at the current positions, when :attr:`ground_z` is first read."""
+        self._ground_fn = fn
+
+    @property
     def voltage(self) -> np.ndarray:
         """Battery voltage per UAV, V: the published one, else ``default_voltage(battery)``."""
         if self._voltage is None:

@@ -402,3 +402,34 @@ def test_the_frame_log_keeps_a_policy_datagram_as_one_record() -> None:
             link2.send_actions(np.ones((3, 3)), np.full((3, 2), 0.5))
             f2.poll()
         assert f2.counters["frames_overflow"] == 6  # the first tick's record: its six frames
+
+
+def test_a_ground_function_is_asked_only_when_landing_detection_needs_it() -> None:
+    """``publish_state(ground_z_m=fn)`` (the loop's DSM lookup): ``fn`` runs at the published positions the first
+    time the ground is read after the publish, not at all on a tick that does not need it; landing works as with
+    the heights given; a non-finite ground from it is refused when read."""
+    calls = []
+
+    def ground(x, y):
+        calls.append((x.copy(), y.copy()))
+        return 0.5 * np.asarray(x) + 1.0
+
+    f, link = start()
+    with f:
+        pos = f.state.home + [[3.0, 0, 40], [5.0, 1, 60], [7.0, 2, 80]]
+        f.publish_state(1.0, pos, np.zeros((3, 3)), np.ones(3), ground_z_m=ground)
+        link.send_actions(np.zeros((3, 3)))
+        f.poll()
+        f.commands()
+        assert calls == []  # all in OFFBOARD under the policy: nothing asked for the ground
+        assert np.array_equal(f.state.ground_z, 0.5 * pos[:, 0] + 1.0) and len(calls) == 1
+        assert np.array_equal(calls[0][0], pos[:, 0]) and np.array_equal(calls[0][1], pos[:, 1])
+        f.state.ground_z  # noqa: B018 - evaluated once per publish
+        assert len(calls) == 1
+        low = pos.copy()
+        low[0, 2] = 0.5 * low[0, 0] + 1.0 + 0.05  # UAV 0 just above its ground
+        f.publish_state(2.0, low, np.zeros((3, 3)), np.ones(3), ground_z_m=ground)
+        assert f.vehicles[0].landed and not f.vehicles[1].landed and len(calls) == 2
+        f.publish_state(3.0, low, np.zeros((3, 3)), np.ones(3), ground_z_m=lambda x, y: np.full(3, np.nan))
+        with pytest.raises(ValueError, match="ground_z_m"):
+            f.state.ground_z  # noqa: B018
