@@ -19,7 +19,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from cosim.errors import CosimError
 from cosim.mavlink.signing import Signing, signing_timestamp_now
-from cosim.mavlink.wire import FastDecoder, LeanFrame, decode_lean_batch, decode_lean_many
+from cosim.mavlink.wire import FastDecoder, decode_lean_batch
 
 Address = tuple[str, int]
 
@@ -74,15 +74,6 @@ class Parser:
         self._key = bytes(signing.key) if signing is not None else b""
         self._allowed = signing.allowed_ids if signing is not None else frozenset()
         self._streams: dict[tuple[int, int, int], int] = {}
-
-    def lean(self, data: bytes) -> list[tuple[bytes, LeanFrame]] | None:
-        """The per-tick setpoints and power splits that are all of ``data``, each frame's bytes and plain fields
-        (``wire.decode_lean_many``), when this link is unsigned; None for anything else, which goes through
-        :meth:`parse`."""
-        if self._signing is not None:
-            return None
-        frames = decode_lean_many(data)
-        return frames if frames is not None and len(frames) <= MAX_FRAMES_PER_DATAGRAM else None
 
     def lean_batch(self, data: bytes, n_power: int) -> tuple[list[list[int]], np.ndarray] | None:
         """``wire.decode_lean_batch`` of ``data`` (at most MAX_FRAMES_PER_DATAGRAM frames) when this link is

@@ -403,41 +403,6 @@ class PolicyTickPacker:
         return buf.tobytes(), len(ends)
 
 
-@numba.njit(cache=True)
-def _scan_frames(buf: np.ndarray, sp_id: int, sp_crc: int, tun_id: int, tun_crc: int) -> np.ndarray:
-    n = buf.shape[0]
-    ends = np.empty(n // 12 + 1, np.int64)
-    k = 0
-    at = 0
-    while at < n:
-        if n - at < 12 or buf[at] != 0xFD or buf[at + 2] != 0:
-            return ends[:0]
-        end = at + 12 + buf[at + 1]
-        if end > n:
-            return ends[:0]
-        msgid = buf[at + 7] | (buf[at + 8] << 8) | (buf[at + 9] << 16)
-        if msgid == sp_id:
-            extra = sp_crc
-        elif msgid == tun_id:
-            extra = tun_crc
-        else:
-            return ends[:0]
-        if (buf[end - 2] | (buf[end - 1] << 8)) != _crc_mcrf4xx(buf, at + 1, end - 2, extra):
-            return ends[:0]
-        ends[k] = end
-        k += 1
-        at = end
-    return ends[:k]
-
-
-def scan_frames(data: bytes) -> list[int] | None:
-    """The end offsets of the frames of a datagram of two or more unsigned MAVLink 2 SET_POSITION_TARGET_LOCAL_NED
-    / TUNNEL frames back to back, each passing ``decode_lean``'s checks; None if any byte of ``data`` is anything
-    else (the caller hands the datagram to the full parser, which counts what is wrong)."""
-    ends = _scan_frames(np.frombuffer(data, np.uint8), _SETPOINT_ID, _SETPOINT_CRC, _TUNNEL_ID, _TUNNEL_CRC)
-    return ends.tolist() if len(ends) >= 2 else None
-
-
 # --- a datagram of such frames, checked and decoded in one compiled pass ----------------------------------------
 #: ``decode_lean_batch`` codes: what a frame asks of the fleet
 LEAN_VELOCITY = 0  # SET_POSITION_TARGET_LOCAL_NED in LOCAL_NED, velocity only (position, acceleration, yaw ignored)
@@ -553,3 +518,11 @@ def decode_lean_batch(data: bytes, n_power: int) -> tuple[list[list[int]], np.nd
     None if any byte of ``data`` is anything else (the caller hands it to the full parser, which counts it)."""
     rows, vals = _decode_lean_batch(np.frombuffer(data, np.uint8), int(n_power), _LEAN_CONSTS)
     return (rows.tolist(), vals) if len(rows) else None
+
+
+def scan_frames(data: bytes) -> list[int] | None:
+    """The end offsets of the frames of a datagram of two or more unsigned MAVLink 2 SET_POSITION_TARGET_LOCAL_NED
+    / TUNNEL frames back to back, each passing ``decode_lean``'s checks; None if any byte of ``data`` is anything
+    else (the caller hands the datagram to the full parser, which counts what is wrong)."""
+    rows, _ = _decode_lean_batch(np.frombuffer(data, np.uint8), 0, _LEAN_CONSTS)  # (its checks, its frame ends)
+    return rows[:, 0].tolist() if len(rows) >= 2 else None
