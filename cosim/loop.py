@@ -211,6 +211,10 @@ class CoSimulation:
         self._ids: dict[str, int] = {}
         self._pd_key: tuple | None = None  # (slot ids, mask bytes, n_gd, (slots, record ids, device map)) of last tick
         self._dev_base: tuple[tuple[int, int], np.ndarray] | None = None  # ((n_gd, n_slots), the map's start)
+        self._modes_key: tuple = (None, None)  # ((modes, alive, outcomes), the record's modes array) of last tick
+        from cosim.record import TickRecord
+
+        self._tick_record_cls = TickRecord  # (imported once: tick_record runs every tick)
 
     # -- set-up ---------------------------------------------------------------------------------
     def _engage(self) -> None:
@@ -299,12 +303,7 @@ class CoSimulation:
 
         Runs every tick: what changes only with the pedestrian slots (their record ids, the device map) or the
         modes is kept from the tick before while those do not change."""
-        try:
-            TickRecord = self._tick_record_cls
-        except AttributeError:
-            from cosim.record import TickRecord
-
-            self._tick_record_cls = TickRecord
+        TickRecord = self._tick_record_cls
         env = self.env
         tick = env.radio_tick
         pds = env.pedestrians
@@ -323,10 +322,7 @@ class CoSimulation:
         alive = env.alive.tolist()
         outcome = env.metrics.outcome
         key = (cmds.mode, alive, outcome)
-        try:
-            last_key, modes = self._modes_key
-        except AttributeError:
-            last_key = modes = None
+        last_key, modes = self._modes_key
         if key != last_key:
             modes = np.array([m if alive[i] else outcome[i].upper() for i, m in enumerate(cmds.mode)], dtype=object)
             modes.flags.writeable = False  # shared by the records of the ticks until a mode changes

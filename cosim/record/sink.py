@@ -215,13 +215,7 @@ class FileSink:
         file.flush()
 
     def _add(self, topic: str, ns: int, data: bytes, sequence: int | None = None) -> None:
-        cid = self._channels[topic]
-        if sequence is None:
-            sequence = self._seq.get(cid, 0)
-            self._seq[cid] = sequence + 1
-        self._writer.add_message(cid, ns, data, ns, sequence)
-        if self.mirror is not None:
-            self.mirror(topic, ns, data)
+        self._add_all(ns, [(topic, data, sequence)])
 
     def _add_all(self, ns: int, messages: list[tuple[str, bytes, int | None]]) -> None:
         """``_add(topic, ns, data, sequence)`` for each (topic, data, sequence), in one ``add_messages``."""

@@ -361,28 +361,8 @@ class Recorder:
             batch = [(topics[direction], int(sysid), bytes(raw)) for direction, sysid, raw in frames]
         except KeyError as exc:
             raise ValueError(f"direction: expected one of {sorted(topics)}, got {exc.args[0]!r}") from None
-        if not batch:
-            return
-        main = get_ident() == self._main  # (``_enter`` / ``_leave`` written out: this runs every tick)
-        if main:
-            self._busy += 1
-        try:
-            with self._lock:
-                if self._closed or (self._proc is not None and self._proc.error is not None):
-                    self._check_open()
-                if self._sink is not None:
-                    self._sink.mavlink_frames(ns, t, batch)
-                else:
-                    self._pending.append(("mavs", ns, t, batch))  # they go with the next tick (or flush)
-                    self._held += len(batch)
-                    if self._held >= _MAX_PENDING:
-                        self._handoff()
-                self._dirty = True
-        finally:
-            if main:
-                self._busy -= 1
-                if self._busy == 0 and self._pending_signal is not None:
-                    self._deliver_signal()
+        if batch:
+            self._hold_frames(("mavs", ns, t, batch), len(batch))
 
     def write_mavlink_datagrams(self, t_s: float,
                                 datagrams: Iterable[tuple[str, Sequence[int], bytes, Sequence[int]]]) -> None:
@@ -407,8 +387,11 @@ class Recorder:
                                  f"ends up to its length, got sysids {list(sysids)} and ends {list(ends)}")
             batch.append((topic, sysids, data, ends))
             held += len(ends)
-        if not batch:
-            return
+        if batch:
+            self._hold_frames(("mavd", ns, t, batch), held)
+
+    def _hold_frames(self, op: tuple, frames: int) -> None:
+        """Write a ``"mavs"`` / ``"mavd"`` operation of ``frames`` frames (inline), or hold it for the next hand-off."""
         main = get_ident() == self._main  # (``_enter`` / ``_leave`` written out: this runs every tick)
         if main:
             self._busy += 1
@@ -417,10 +400,10 @@ class Recorder:
                 if self._closed or (self._proc is not None and self._proc.error is not None):
                     self._check_open()
                 if self._sink is not None:
-                    self._sink.mavlink_datagrams(ns, t, batch)
+                    (self._sink.mavlink_frames if op[0] == "mavs" else self._sink.mavlink_datagrams)(*op[1:])
                 else:
-                    self._pending.append(("mavd", ns, t, batch))  # they go with the next tick (or flush)
-                    self._held += held
+                    self._pending.append(op)  # they go with the next tick (or flush)
+                    self._held += frames
                     if self._held >= _MAX_PENDING:
                         self._handoff()
                 self._dirty = True

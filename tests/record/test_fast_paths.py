@@ -18,13 +18,18 @@ from cosim.world.geo import GeoFrame
 from .reference_encode import ReferenceTickEncoder, cloud_reference, links_reference, mavlink_json_reference
 
 
-def _write(cls: type, compression: CompressionType, chunk_size: int) -> bytes:
-    rng = random.Random(3)
+def _started(cls: type, compression: CompressionType, chunk_size: int) -> tuple[io.BytesIO, Writer, list[int]]:
+    """A started writer of class ``cls`` into a buffer, with one schema and four channels."""
     out = io.BytesIO()
     w = cls(out, chunk_size=chunk_size, compression=compression)
     w.start(profile="", library="test")
     sid = w.register_schema("s", "jsonschema", b"{}")
-    channels = [w.register_channel(f"/t{i}", "json", sid) for i in range(4)]
+    return out, w, [w.register_channel(f"/t{i}", "json", sid) for i in range(4)]
+
+
+def _write(cls: type, compression: CompressionType, chunk_size: int) -> bytes:
+    rng = random.Random(3)
+    out, w, channels = _started(cls, compression, chunk_size)
     t = 0
     for k in range(3000):
         t += rng.randrange(3)
@@ -36,11 +41,7 @@ def _write(cls: type, compression: CompressionType, chunk_size: int) -> bytes:
 def _write_batches(compression: CompressionType, chunk_size: int) -> bytes:
     """``_write``'s messages, those of one log time through one ``add_messages``."""
     rng = random.Random(3)
-    out = io.BytesIO()
-    w = _Writer(out, chunk_size=chunk_size, compression=compression)
-    w.start(profile="", library="test")
-    sid = w.register_schema("s", "jsonschema", b"{}")
-    channels = [w.register_channel(f"/t{i}", "json", sid) for i in range(4)]
+    out, w, channels = _started(_Writer, compression, chunk_size)
     t = 0
     batch: list[tuple[int, bytes, int]] = []
     for k in range(3000):
