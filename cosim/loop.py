@@ -211,10 +211,18 @@ class CoSimulation:
         self._ids: dict[str, int] = {}
         self._pd_key: tuple | None = None  # (slot ids, mask bytes, n_gd, (slots, record ids, device map)) of last tick
         self._dev_base: tuple[tuple[int, int], np.ndarray] | None = None  # ((n_gd, n_slots), the map's start)
-        self._modes_key: tuple = (None, None)  # ((modes, alive, outcomes), the record's modes array) of last tick
+        # ((modes, alive, outcomes), the record's modes array, the same as a list) of last tick
+        self._modes_key: tuple = (None, None, None)
         from cosim.record import TickRecord
+        from cosim.record.gather import GatherPacker
+        from cosim.record.sink import unpack_tick
 
-        self._tick_record_cls = TickRecord  # (imported once: tick_record runs every tick)
+        self._tick_record_cls = TickRecord  # (imported once: these run every tick)
+        self._unpack_tick = unpack_tick
+        self._gather = GatherPacker()
+        #: the last tick packed, (t_s, step, modes, layout, buffer); ``last_record`` unpacks it when read
+        self._packed: tuple | None = None
+        self._last_record = None
 
     # -- set-up ---------------------------------------------------------------------------------
     def _engage(self) -> None:
@@ -289,30 +297,63 @@ class CoSimulation:
         self.obs, rewards, _, _, infos = env.apply(cmds.vel_enu, cmds.power_split)
         soc = env.energy.soc  # (a computed property: once for the fleet and the record)
         self._publish(soc)  # its telemetry goes out with the next tick's poll (or while pacing)
-        self.last_record = self.tick_record(action, rewards, infos, cmds, soc=soc)
+        # the tick's record packed from the env's arrays in one pass (``tick_record``'s, unpacked)
+        self._packed = packed = self._pack_tick(action, rewards, infos, cmds, soc)
+        self._last_record = None
         if self.recorder is not None:
-            self.recorder.write_tick(self.last_record, trusted=True)  # built by tick_record: shapes hold
+            self.recorder.write_packed_tick(*packed)
             self.recorder.write_mavlink_datagrams(env.t_s, _frame_records(self.fleet.drain_frame_log()))
         else:
             self.fleet.drain_frame_log()
         self.tick += 1
         return bool(env.agents)
 
-    def tick_record(self, action: np.ndarray, rewards: dict, infos: dict, cmds, *, soc: np.ndarray | None = None):
-        """The :class:`cosim.record.TickRecord` of the tick just simulated (``soc``: ``env.energy.soc``, if known).
+    @property
+    def last_record(self):
+        """The :class:`cosim.record.TickRecord` of the last tick, as recorded (canonical dtypes, read-only arrays);
+        None before the first tick."""
+        if self._last_record is None and self._packed is not None:
+            t_s, step, modes, layout, buf = self._packed
+            self._last_record = self._unpack_tick((t_s, step, modes, layout), buf)
+        return self._last_record
 
-        Runs every tick: what changes only with the pedestrian slots (their record ids, the device map) or the
-        modes is kept from the tick before while those do not change."""
-        TickRecord = self._tick_record_cls
+    def tick_record(self, action: np.ndarray, rewards: dict, infos: dict, cmds, *, soc: np.ndarray | None = None):
+        """The :class:`cosim.record.TickRecord` of the tick just simulated (``soc``: ``env.energy.soc``, if known),
+        built field by field: the reference for what ``step`` packs (``_pack_tick``)."""
         env = self.env
         tick = env.radio_tick
         pds = env.pedestrians
-        gd_xyz = env.current.gd_xyz
-        slots, ids, dev_map = self._pd_ids(pds.ids, pds.mask, len(gd_xyz))
+        slots, ids, dev_map, r, r_hat, modes, _ = self._record_parts(rewards, infos, cmds)
         cm = tick.connected_mask
         # the radio model's device index (GDs, then PD slots) -> the record's (GDs, then the present PDs in order);
         # dev_map[-1] is -1, for the unused slots
         link_dev = dev_map[np.where(cm, tick.connected, -1)]
+        return self._tick_record_cls(
+            t_s=env.t_s, step=self.tick, uav_pos=env.pos, uav_vel=env.vel,
+            uav_battery_frac=env.energy.soc if soc is None else soc, uav_energy_j=env.energy.ec_j, uav_mode=modes,
+            pd_xyz=pds.xyz[slots], pd_ids=ids, gd_xyz=env.current.gd_xyz, serving_antenna=tick.serving,
+            sinr_ub_db=tick.sinr_ub_db, link_dev=link_dev, link_mask=cm, link_capacity_bps=tick.capacity_bps,
+            power_split=tick.split, action=action, r=r, r_hat=r_hat, qos=np.add.reduce(tick.qos, axis=1))
+
+    def _pack_tick(self, action: np.ndarray, rewards: dict, infos: dict, cmds, soc: np.ndarray) -> tuple:
+        """``tick_record``'s record packed for ``Recorder.write_packed_tick`` (``GatherPacker``: the gathers, the
+        canonical dtypes and the layout in one compiled pass): (t_s, step, modes, layout, buffer)."""
+        env = self.env
+        tick = env.radio_tick
+        slots, ids, dev_map, r, r_hat, _, modes = self._record_parts(rewards, infos, cmds)
+        layout, buf = self._gather.pack(
+            env.pos, env.vel, soc, env.energy.ec_j, env.pedestrians.xyz, slots, ids, env.current.gd_xyz, tick.serving,
+            tick.sinr_ub_db, tick.connected, tick.connected_mask, dev_map, tick.capacity_bps, tick.split, action, r,
+            r_hat, np.add.reduce(tick.qos, axis=1))
+        return env.t_s, self.tick, modes, layout, buf
+
+    def _record_parts(self, rewards: dict, infos: dict, cmds) -> tuple:
+        """What a tick's record takes besides the env's arrays: (present PD slots, their record ids, the device map,
+        r, r_hat, the modes as an array, the same as a list). What changes only with the pedestrian slots or the
+        modes is kept from the tick before while those do not change."""
+        env = self.env
+        pds = env.pedestrians
+        slots, ids, dev_map = self._pd_ids(pds.ids, pds.mask, len(env.current.gd_xyz))
         index = env.agent_index
         r, r_hat = np.zeros((2, env.n_uav))
         for a, v in rewards.items():
@@ -322,17 +363,13 @@ class CoSimulation:
         alive = env.alive.tolist()
         outcome = env.metrics.outcome
         key = (cmds.mode, alive, outcome)
-        last_key, modes = self._modes_key
+        last_key, modes, names = self._modes_key
         if key != last_key:
-            modes = np.array([m if alive[i] else outcome[i].upper() for i, m in enumerate(cmds.mode)], dtype=object)
+            names = [m if alive[i] else outcome[i].upper() for i, m in enumerate(cmds.mode)]
+            modes = np.array(names, dtype=object)
             modes.flags.writeable = False  # shared by the records of the ticks until a mode changes
-            self._modes_key = ((cmds.mode, alive, list(outcome)), modes)  # (the modes: a tuple)
-        return TickRecord(
-            t_s=env.t_s, step=self.tick, uav_pos=env.pos, uav_vel=env.vel,
-            uav_battery_frac=env.energy.soc if soc is None else soc, uav_energy_j=env.energy.ec_j, uav_mode=modes,
-            pd_xyz=pds.xyz[slots], pd_ids=ids, gd_xyz=gd_xyz, serving_antenna=tick.serving,
-            sinr_ub_db=tick.sinr_ub_db, link_dev=link_dev, link_mask=cm, link_capacity_bps=tick.capacity_bps,
-            power_split=tick.split, action=action, r=r, r_hat=r_hat, qos=np.add.reduce(tick.qos, axis=1))
+            self._modes_key = ((cmds.mode, alive, list(outcome)), modes, names)  # (the modes: a tuple)
+        return slots, ids, dev_map, r, r_hat, modes, names
 
     def _pd_ids(self, slot_ids: list, mask: np.ndarray, n_gd: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(present PD slots, their record ids, the device map) of this tick; the same arrays as last tick's when

@@ -28,7 +28,7 @@ import weakref
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from threading import get_ident
-from typing import Any, BinaryIO
+from typing import TYPE_CHECKING, Any, BinaryIO
 
 import cosim
 from cosim.errors import CosimError
@@ -42,9 +42,13 @@ from cosim.record.sink import (
     TickPacker,
     channel_specs,
     ns_of,
+    unpack_tick,
 )
 from cosim.record.types import StaticScene, TickRecord
 from cosim.world.geo import GeoFrame
+
+if TYPE_CHECKING:
+    import numpy as np
 
 __all__ = ["LIBRARY", "Recorder", "RecorderClosedError", "RecorderError", "install_signal_handlers"]
 
@@ -280,15 +284,29 @@ class Recorder:
     def write_tick(self, tick: TickRecord, *, trusted: bool = False) -> None:
         """Record one tick (times must strictly increase). Raises ValueError on bad shapes.
 
-        ``trusted``: the caller guarantees shapes, row counts and indices (the co-simulation loop, which builds the
-        tick from the env's arrays): only the dtypes are made canonical (``TickRecord.canonical``) and the time
-        order checked; the file is the same."""
+        ``trusted``: the caller guarantees shapes, row counts and indices: only the dtypes are made canonical
+        (``TickRecord.canonical``) and the time order checked; the file is the same."""
         if trusted and self._sink is None:  # to the writer process: canonical dtypes and packing in one pass
             tk = None
             t_s, meta, buffers, raw_len = self._packer.pack(tick)
         else:
             tk = tick.canonical() if trusted else tick.normalized()
-            t_s = tk.t_s
+            t_s, meta, buffers, raw_len = tk.t_s, None, None, 0
+        self._put_tick(t_s, tk, meta, buffers, raw_len, check=not trusted)
+
+    def write_packed_tick(self, t_s: float, step: int, modes: list[str], layout: tuple, buf: np.ndarray) -> None:
+        """Record one tick given packed: ``layout`` and ``buf`` as :class:`cosim.record.gather.GatherPacker` packs
+        them, ``modes`` a list of str (the co-simulation loop's path: no record object, no per-field plan). The same
+        time-order check as :meth:`write_tick` and the same file as for the unpacked record."""
+        t_s = float(t_s)
+        meta = (t_s, int(step), modes, layout)
+        tk = unpack_tick(meta, buf) if self._sink is not None else None
+        self._put_tick(t_s, tk, meta, (buf,), buf.nbytes, check=False)
+
+    def _put_tick(self, t_s: float, tk: TickRecord | None, meta: tuple | None, buffers: Any, raw_len: int,
+                  check: bool) -> None:
+        """``write_tick``'s common part: a canonical record ``tk`` (inline, or to pack), or one already packed
+        (meta, buffers) for the writer process; ``check``: the serving antennas against the scene."""
         ns = round(t_s * 1e9)
         if not 0 <= ns < 2**63:
             ns_of(t_s)  # raises
@@ -300,7 +318,7 @@ class Recorder:
             with self._lock:
                 if self._closed or (self._proc is not None and self._proc.error is not None):
                     self._check_open()
-                if not trusted:
+                if check:
                     k = tk.serving_antenna
                     if k.size and (k.min() < -1 or k.max() >= self._n_antennas):
                         raise ValueError(f"serving_antenna: expected -1 or an antenna index below "
@@ -310,7 +328,7 @@ class Recorder:
                 if self._sink is not None:
                     self._sink.tick(tk, ns)
                 else:
-                    if tk is not None:  # a checked (untrusted) tick
+                    if meta is None:  # a checked (untrusted) tick
                         _, meta, buffers, raw_len = self._packer.pack(tk)
                     layout = meta[3]
                     if layout is self._sent_layout:  # the writer process keeps the last layout it was sent

@@ -212,3 +212,42 @@ def test_a_trained_checkpoint_flies_and_verifies(tiny, tmp_path):
     acts = np.array([k.action for k in iter_ticks(out)])
     assert acts.shape == (8, 2, 8) and np.all(np.abs(acts) <= 1) and acts.std() > 0
     assert verify_log(out).ok  # deterministic actor: the re-simulation matches step for step
+
+
+def test_the_loop_packs_what_tick_record_builds(tiny):
+    """``step`` packs its record in one compiled pass (``GatherPacker``): unpacked, it must be ``tick_record``'s record
+    made canonical, field for field and byte for byte, over episodes of other pedestrian counts and UAVs finishing."""
+    from dataclasses import fields
+
+    from cosim.record.sink import unpack_tick
+
+    with CoSimulation(RunConfig(scenario=str(tiny), seed=3, mavlink_udp=False)) as sim:
+        assert sim.last_record is None
+        pack = sim._pack_tick
+        seen: list = []
+
+        def both(action, rewards, infos, cmds, soc):
+            packed = pack(action, rewards, infos, cmds, soc)
+            seen.append((packed, sim.tick_record(action, rewards, infos, cmds, soc=soc).canonical()))
+            return packed
+
+        sim._pack_tick = both
+        for seed in (3, 5, 8):  # (the episodes' pedestrian counts differ)
+            if seed != 3:
+                sim.new_episode(seed)
+            while sim.step():
+                pass
+        counts = {len(ref.pd_ids) for _, ref in seen}
+        modes = {tuple(ref.uav_mode.tolist()) for _, ref in seen}
+        assert len(counts) > 1 and len(modes) > 1, (counts, modes)
+        for (t_s, step, names, layout, buf), ref in seen:
+            got = unpack_tick((t_s, step, names, layout), buf)
+            for f in fields(ref):
+                x, y = getattr(got, f.name), getattr(ref, f.name)
+                if isinstance(y, np.ndarray):
+                    assert x.dtype == y.dtype and x.shape == y.shape, f.name
+                    assert x.tolist() == y.tolist() if y.dtype == object else x.tobytes() == y.tobytes(), f.name
+                else:
+                    assert x == y and type(x) is type(y), f.name
+        assert sim.last_record.step == seen[-1][1].step
+        assert not sim.last_record.uav_pos.flags.writeable  # a view of the sent buffer: read-only
