@@ -152,16 +152,6 @@ def _pkg_versions() -> dict[str, str]:
     return out
 
 
-def _frame_records(log: list) -> list[tuple[str, tuple[int, ...], bytes, tuple[int, ...]]]:
-    """The fleet's frame log (``Frame``s and ``FrameBatch``es) as ``Recorder.write_mavlink_datagrams`` takes it."""
-    out = []
-    for rec in log:
-        direction = "to_uav" if rec.direction == "in" else "from_uav"
-        if hasattr(rec, "ends"):  # a FrameBatch: the frames of one datagram
-            out.append((direction, rec.sysids, rec.data, rec.ends))
-        else:
-            out.append((direction, (rec.sysid,), rec.data, (len(rec.data),)))
-    return out
 
 
 class CoSimulation:
@@ -219,6 +209,10 @@ class CoSimulation:
 
         self._tick_record_cls = TickRecord  # (imported once: these run every tick)
         self._unpack_tick = unpack_tick
+        from cosim.mavlink.fleet import FrameBatch
+        from cosim.record.types import MAVLINK_FROM_UAV, MAVLINK_TO_UAV
+
+        self._frame_batch_cls, self._topic_to_uav, self._topic_from_uav = FrameBatch, MAVLINK_TO_UAV, MAVLINK_FROM_UAV
         self._gather = GatherPacker()
         #: the last tick packed, (t_s, step, modes, layout, buffer); ``last_record`` unpacks it when read
         self._packed: tuple | None = None
@@ -300,13 +294,21 @@ class CoSimulation:
         # the tick's record packed from the env's arrays in one pass (``tick_record``'s, unpacked)
         self._packed = packed = self._pack_tick(action, rewards, infos, cmds, soc)
         self._last_record = None
-        if self.recorder is not None:
-            self.recorder.write_packed_tick(*packed)
-            self.recorder.write_mavlink_datagrams(env.t_s, _frame_records(self.fleet.drain_frame_log()))
+        if self.recorder is not None:  # with the tick's MAVLink frames, in one hand-off
+            self.recorder.write_packed_tick(*packed, self._frame_datagrams(self.fleet.drain_frame_log()))
         else:
             self.fleet.drain_frame_log()
         self.tick += 1
         return bool(env.agents)
+
+    def _frame_datagrams(self, log: list) -> list[tuple[str, tuple[int, ...], bytes, tuple[int, ...]]]:
+        """The fleet's frame log (``Frame``s, ``FrameBatch``es) as ``Recorder.write_packed_tick`` takes it: per
+        record (topic, the frames' sysids, the frames, their end offsets)."""
+        batch, to_uav, from_uav = self._frame_batch_cls, self._topic_to_uav, self._topic_from_uav
+        return [(to_uav if rec.direction == "in" else from_uav, rec.sysids, rec.data, rec.ends)
+                if rec.__class__ is batch else
+                (to_uav if rec.direction == "in" else from_uav, (rec.sysid,), rec.data, (len(rec.data),))
+                for rec in log]
 
     @property
     def last_record(self):

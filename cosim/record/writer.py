@@ -294,19 +294,25 @@ class Recorder:
             t_s, meta, buffers, raw_len = tk.t_s, None, None, 0
         self._put_tick(t_s, tk, meta, buffers, raw_len, check=not trusted)
 
-    def write_packed_tick(self, t_s: float, step: int, modes: list[str], layout: tuple, buf: np.ndarray) -> None:
+    def write_packed_tick(self, t_s: float, step: int, modes: list[str], layout: tuple, buf: np.ndarray,
+                          datagrams: list[tuple[str, tuple[int, ...], bytes, tuple[int, ...]]] | None = None) -> None:
         """Record one tick given packed: ``layout`` and ``buf`` as :class:`cosim.record.gather.GatherPacker` packs
         them, ``modes`` a list of str (the co-simulation loop's path: no record object, no per-field plan). The same
-        time-order check as :meth:`write_tick` and the same file as for the unpacked record."""
+        time-order check as :meth:`write_tick` and the same file as for the unpacked record.
+
+        ``datagrams``: the tick's MAVLink frames, recorded at its time in the same hand-off, as
+        :meth:`write_mavlink_datagrams` takes them but with the topic (``types.MAVLINK_TOPICS``) in place of the
+        direction and, being the loop's own frame log, not checked again."""
         t_s = float(t_s)
         meta = (t_s, int(step), modes, layout)
         tk = unpack_tick(meta, buf) if self._sink is not None else None
-        self._put_tick(t_s, tk, meta, (buf,), buf.nbytes, check=False)
+        self._put_tick(t_s, tk, meta, (buf,), buf.nbytes, check=False, datagrams=datagrams or None)
 
     def _put_tick(self, t_s: float, tk: TickRecord | None, meta: tuple | None, buffers: Any, raw_len: int,
-                  check: bool) -> None:
+                  check: bool, datagrams: list | None = None) -> None:
         """``write_tick``'s common part: a canonical record ``tk`` (inline, or to pack), or one already packed
-        (meta, buffers) for the writer process; ``check``: the serving antennas against the scene."""
+        (meta, buffers) for the writer process; ``check``: the serving antennas against the scene; ``datagrams``:
+        a ``"mavd"`` operation's frames at the tick's time, written after it."""
         ns = round(t_s * 1e9)
         if not 0 <= ns < 2**63:
             ns_of(t_s)  # raises
@@ -327,6 +333,8 @@ class Recorder:
                     raise ValueError(f"tick time {t_s!r} s does not increase (last {self._last_ns / 1e9!r} s)")
                 if self._sink is not None:
                     self._sink.tick(tk, ns)
+                    if datagrams is not None:
+                        self._sink.mavlink_datagrams(ns, t_s, datagrams)
                 else:
                     if meta is None:  # a checked (untrusted) tick
                         _, meta, buffers, raw_len = self._packer.pack(tk)
@@ -335,6 +343,8 @@ class Recorder:
                         meta = (*meta[:3], None)
                     ops, self._pending, self._held = self._pending, [], 0
                     ops.append(("tick", ns, meta))
+                    if datagrams is not None:  # (after the tick, as when held for the next hand-off)
+                        ops.append(("mavd", ns, t_s, datagrams))
                     self._proc.send(ops, buffers, raw_len)  # type: ignore[union-attr]
                     self._sent_layout = layout
                 self._ticks += 1

@@ -2,16 +2,20 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import signal
 import time
 
+import numpy as np
 import pytest
 
 from cosim.record import Recorder, RecorderClosedError
+from cosim.record.gather import GatherPacker
 from cosim.record.reader import LogReader, iter_ticks, open_log, recover
 from cosim.record.sink import TickPacker, pack_tick, pack_trusted_tick, unpack_tick
 from cosim.record.synthetic import synthetic_scene, synthetic_ticks
+from cosim.record.types import MAVLINK_TOPICS
 from cosim.record.writer import RecorderError
 
 from .helpers import FRAME, record_run
@@ -229,9 +233,9 @@ def test_inline_writer_and_bad_writer_name(tmp_path):
 
 
 def test_mavlink_datagrams_write_the_frames_file(tmp_path):
-    """``write_mavlink_datagrams`` (the loop's call: the policy's frames of a tick as one datagram) writes the file
-    ``write_mavlink_frames`` of the same frames writes, inline and through the writer process; bad datagrams are
-    refused with what was expected."""
+    """``write_mavlink_datagrams`` (the policy's frames of a tick as one datagram) and ``write_packed_tick`` with them
+    (the loop's call) write the file ``write_tick`` and ``write_mavlink_frames`` of the same ticks and frames write,
+    inline and through the writer process; bad datagrams are refused with what was expected."""
     import itertools
     import random
 
@@ -254,9 +258,25 @@ def test_mavlink_datagrams_write_the_frames_file(tmp_path):
                 out.append((d, [sysid], [raw]))
         return [(d, s, b"".join(r), list(itertools.accumulate(len(x) for x in r))) for d, s, r in out]
 
+    # (the loop's packed path: the link devices of unused slots are -1, as GatherPacker gathers them)
+    ticks = [dataclasses.replace(tk, link_dev=np.where(tk.link_mask, tk.link_dev, -1)) for tk in ticks]
+    gather = GatherPacker()
+
+    def packed(tk):
+        k, g = len(tk.pd_ids), len(tk.gd_xyz)
+        layout, buf = gather.pack(tk.uav_pos, tk.uav_vel, tk.uav_battery_frac, tk.uav_energy_j, tk.pd_xyz,
+                                  np.arange(k), tk.pd_ids, tk.gd_xyz, tk.serving_antenna, tk.sinr_ub_db, tk.link_dev,
+                                  tk.link_mask, np.append(np.arange(g + k), -1), tk.link_capacity_bps,
+                                  tk.power_split, np.reshape(tk.action, (len(tk.uav_pos), -1)), tk.r, tk.r_hat, tk.qos)
+        return tk.t_s, tk.step, tk.uav_mode.tolist(), layout, buf
+
     def write(path, writer, datagrams):
         with Recorder(path, frame=FRAME, static=scene, flush_interval_s=None, writer=writer) as rec:
             for tk, fr in zip(ticks, frames, strict=True):
+                if datagrams == "packed":  # the loop's call: the tick and its frames in one hand-off
+                    rec.write_packed_tick(*packed(tk), [(MAVLINK_TOPICS[d], tuple(s), b, tuple(e))
+                                                        for d, s, b, e in grouped(fr)])
+                    continue
                 rec.write_tick(tk, trusted=True)
                 if datagrams:
                     rec.write_mavlink_datagrams(tk.t_s, grouped(fr))
@@ -267,6 +287,8 @@ def test_mavlink_datagrams_write_the_frames_file(tmp_path):
     ref = write(tmp_path / "ref.mcap", "inline", False)
     assert write(tmp_path / "d_inline.mcap", "inline", True) == ref
     assert write(tmp_path / "d_process.mcap", "process", True) == ref
+    assert write(tmp_path / "p_inline.mcap", "inline", "packed") == ref
+    assert write(tmp_path / "p_process.mcap", "process", "packed") == ref
     counts = {t.topic: t.count for t in open_log(tmp_path / "d_process.mcap").topics}
     assert counts["/mavlink/to_uav"] == sum(d == "to_uav" for fr in frames for d, _, _ in fr) > 0
 
