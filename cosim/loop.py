@@ -265,7 +265,7 @@ class CoSimulation:
     def _publish(self, soc: np.ndarray | None = None) -> None:
         env = self.env
         # the ground under the UAVs, looked up when landing detection asks for it (not on most ticks)
-        self.fleet.publish_state(env.t_s, env.pos, env.vel, env.energy.soc if soc is None else soc,
+        self.fleet.publish_state(env.t_s, env.pos, env.vel, env.uav_soc if soc is None else soc,
                                  ground_z_m=self._ground_at)
 
     def _ground_at(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -289,7 +289,7 @@ class CoSimulation:
         cmds = self.fleet.commands()
         # the vehicles' decoded commands are what the env applies; the split only comes from the policy link
         self.obs, rewards, _, _, infos = env.apply(cmds.vel_enu, cmds.power_split)
-        soc = env.energy.soc  # (a computed property: once for the fleet and the record)
+        soc = env.uav_soc  # (``energy.soc`` as the step computed it: once for the fleet and the record)
         self._publish(soc)  # its telemetry goes out with the next tick's poll (or while pacing)
         # the tick's record packed from the env's arrays in one pass (``tick_record``'s, unpacked)
         self._packed = packed = self._pack_tick(action, rewards, infos, cmds, soc)
@@ -344,7 +344,7 @@ class CoSimulation:
         tick = env.radio_tick
         slots, ids, dev_map, r, r_hat, _, modes = self._record_parts(rewards, infos, cmds)
         layout, buf = self._gather.pack(
-            env.pos, env.vel, soc, env.energy.ec_j, env.pedestrians.xyz, slots, ids, env.current.gd_xyz, tick.serving,
+            env.pos, env.vel, soc, env.uav_ec_j, env.pedestrians.xyz, slots, ids, env.current.gd_xyz, tick.serving,
             tick.sinr_ub_db, tick.connected, tick.connected_mask, dev_map, tick.capacity_bps, tick.split, action, r,
             r_hat, np.add.reduce(tick.qos, axis=1))
         return env.t_s, self.tick, modes, layout, buf

@@ -262,6 +262,8 @@ class UrbanEnv(ParallelEnv):
         self.dest = dest.astype(np.float64)
         self.vel = np.zeros((n, 3))
         self.energy = EnergyMeter(n, ms.uav, self.config.energy_model)
+        #: ``energy.ec_j`` and ``energy.soc`` after the last reset or step (computed properties: computed once)
+        self.uav_ec_j, self.uav_soc = self.energy.ec_j, self.energy.soc
         self.alive = np.ones(n, bool)
         self.split = np.zeros((n, self.m))
         self.t_s = 0.0
@@ -343,7 +345,8 @@ class UrbanEnv(ParallelEnv):
         mt = self.metrics
         mt.qos_sum[alive0] += cur["qos"][alive0]
         mt.qos_steps[alive0] += 1
-        mt.energy_j[:] = self.energy.ec_j
+        self.uav_ec_j = ec = self.energy.ec_j
+        mt.energy_j[:] = ec
         mt.collisions += crash_bldg | crash_uav
         for i in np.nonzero(done)[0]:
             mt.outcome[i] = ("arrived" if arrived[i] else "crash_building" if crash_bldg[i] else
@@ -366,7 +369,8 @@ class UrbanEnv(ParallelEnv):
         # per-agent values as Python scalars, converted once per array
         r_l, term_l, trunc_l, done_l = r.tolist(), term_v.tolist(), trunc_v.tolist(), done.tolist()
         qos_l, sinr_l, d_l = cur["qos"].tolist(), tick.sinr_ub_db.tolist(), cur["d_D"].tolist()
-        ec_l, soc_l = self.energy.ec_j.tolist(), self.energy.soc.tolist()
+        self.uav_soc = soc = self.energy.soc
+        ec_l, soc_l = ec.tolist(), soc.tolist()
         rewards: dict[str, float] = {}
         terms: dict[str, bool] = {}
         truncs: dict[str, bool] = {}

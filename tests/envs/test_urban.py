@@ -105,6 +105,11 @@ def test_straight_flight_arrives_with_bonus_and_energy(env):
     assert info["uav_0"]["battery_frac"] == pytest.approx(1 - env.energy.ec_j[0] / env.current.uav.battery_j)
     assert env.metrics.success[0] and env.metrics.completion_time_s[0] == len(v)
     assert np.linalg.norm(p0[0, :2] - env.dest[0, :2]) / 20.0 <= len(v)  # no faster than v_max
+    # the step's energy and state of charge, kept for the loop, are the meter's
+    assert env.uav_ec_j.tolist() == env.energy.ec_j.tolist() and env.uav_soc.tolist() == env.energy.soc.tolist()
+    assert env.uav_soc[0] < 1.0
+    env.reset(seed=3)
+    assert env.uav_soc.tolist() == [1.0] * env.n_uav and not env.uav_ec_j.any()
 
 
 def test_flying_into_a_building_crashes(env):

@@ -228,7 +228,7 @@ def test_the_loop_packs_what_tick_record_builds(tiny):
 
         def both(action, rewards, infos, cmds, soc):
             packed = pack(action, rewards, infos, cmds, soc)
-            seen.append((packed, sim.tick_record(action, rewards, infos, cmds, soc=soc).canonical()))
+            seen.append((packed, sim.tick_record(action, rewards, infos, cmds).canonical()))  # (its own soc)
             return packed
 
         sim._pack_tick = both
