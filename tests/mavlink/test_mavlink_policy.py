@@ -219,21 +219,27 @@ def test_frames_are_recorded_with_direction_and_sysid() -> None:
         assert f2.drain_frames() == []
 
 
-def test_in_process_tick_is_fast() -> None:
-    """A loose guard (the measured figure is ~0.3 ms for 4 UAVs on one core; see docs/MAVLINK.md)."""
+def test_many_in_process_ticks_apply_every_action() -> None:
+    """300 ticks of publish -> send -> poll -> commands: every tick's velocities and split arrive as sent (rounded
+    to float32), every frame is counted, none dropped. (Its speed is measured in benchmarks/tick.py.)"""
     f, link = start(n_power=4, n=4)
+    rng = np.random.default_rng(5)
     with f:
-        act, split = np.ones((4, 3)), np.full((4, 4), 0.25)
         pos = f.state.home.copy()
-        t0 = time.perf_counter()
+        rx0, dg0 = f.stats["policy"]["rx_frames"], f.stats["policy"]["rx_datagrams"]  # (the engage's before)
         for k in range(1, 301):
             f.publish_state(k * 0.1, pos, np.zeros((4, 3)), np.ones(4))
+            act, split = rng.uniform(-5, 5, (4, 3)), rng.dirichlet(np.ones(4), 4)
             link.send_actions(act, split)
             f.poll()
-            f.commands()
+            cmds = f.commands()
+            assert cmds.policy.all() and cmds.mode == ("OFFBOARD",) * 4
+            assert cmds.vel_enu.tolist() == act.astype(np.float32).astype(float).tolist()
+            assert cmds.power_split.tolist() == split.astype(np.float32).astype(float).tolist()
             f.drain_frames()
-        per_tick = (time.perf_counter() - t0) / 300
-        assert per_tick < 0.004, per_tick
+        st = f.stats["policy"]
+        assert st["rx_frames"] - rx0 == 300 * 8 and st["rx_datagrams"] - dg0 == 300  # one datagram a tick
+        assert st["malformed"] == st["bad_crc"] == st["wrong_target"] == 0
 
 
 def test_a_tick_in_one_datagram_acts_as_its_frames_one_by_one() -> None:
