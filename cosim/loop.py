@@ -152,8 +152,6 @@ def _pkg_versions() -> dict[str, str]:
     return out
 
 
-
-
 class CoSimulation:
     """One run: env + policy + MAVLink fleet + recorder (see the module doc). Use as a context manager."""
 
@@ -203,15 +201,14 @@ class CoSimulation:
         self._dev_base: tuple[tuple[int, int], np.ndarray] | None = None  # ((n_gd, n_slots), the map's start)
         # ((modes, alive, outcomes), the record's modes array, the same as a list) of last tick
         self._modes_key: tuple = (None, None, None)
+        from cosim.mavlink.fleet import FrameBatch
         from cosim.record import TickRecord
         from cosim.record.gather import GatherPacker
         from cosim.record.sink import unpack_tick
-
-        self._tick_record_cls = TickRecord  # (imported once: these run every tick)
-        self._unpack_tick = unpack_tick
-        from cosim.mavlink.fleet import FrameBatch
         from cosim.record.types import MAVLINK_FROM_UAV, MAVLINK_TO_UAV
 
+        # (imported once: these are used every tick)
+        self._tick_record_cls, self._unpack_tick = TickRecord, unpack_tick
         self._frame_batch_cls, self._topic_to_uav, self._topic_from_uav = FrameBatch, MAVLINK_TO_UAV, MAVLINK_FROM_UAV
         self._gather = GatherPacker()
         #: the last tick packed, (t_s, step, modes, layout, buffer); ``last_record`` unpacks it when read
