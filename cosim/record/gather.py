@@ -42,19 +42,9 @@ def _pack(out_f, out_i, out_b, off, pos, vel, soc, ec, pd_all, slots, ids, gd, s
     if ids.shape[0] != k or gd.shape[1] != 3:
         return 6
     n_pd = pd_all.shape[0]
-    for j in range(k):
-        s = slots[j]
-        if s < 0 or s >= n_pd:
-            return 3
     n_dev = dev_map.shape[0]
-    for i in range(n):
-        for j in range(m):
-            c = connected[i, j] if cm[i, j] else -1
-            if c < 0:
-                c += n_dev
-            if c < 0 or c >= n_dev:
-                return 4
-    # (field order: TickRecord's array fields; offsets in 8-byte words, the mask's in bytes)
+    # (field order: TickRecord's array fields; offsets in 8-byte words, the mask's in bytes. An index is checked
+    # where it is used, before the read; on an error code the caller discards the buffer)
     o = off[0]
     for i in range(n):
         for d in range(3):
@@ -70,6 +60,8 @@ def _pack(out_f, out_i, out_b, off, pos, vel, soc, ec, pd_all, slots, ids, gd, s
     o, o2 = off[4], off[5]
     for j in range(k):
         s = slots[j]
+        if s < 0 or s >= n_pd:
+            return 3
         for d in range(3):
             out_f[o + 3 * j + d] = pd_all[s, d]
         out_i[o2 + j] = ids[j]
@@ -87,6 +79,8 @@ def _pack(out_f, out_i, out_b, off, pos, vel, soc, ec, pd_all, slots, ids, gd, s
             c = connected[i, j] if cm[i, j] else -1
             if c < 0:
                 c += n_dev
+            if c < 0 or c >= n_dev:
+                return 4
             out_i[o + m * i + j] = dev_map[c]
             out_b[ob + m * i + j] = cm[i, j]
             out_f[oc + m * i + j] = cap[i, j]
