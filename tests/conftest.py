@@ -25,6 +25,20 @@ REPO = Path(__file__).resolve().parent.parent
 SHARED_DATA = REPO.parent / "shared" / "data"
 
 
+def assert_same_record(got, want) -> None:
+    """Two ``TickRecord``s field for field: arrays of one dtype and shape with the same bytes (object arrays: the
+    same items), scalars equal and of one type."""
+    from dataclasses import fields
+
+    for f in fields(want):
+        x, y = getattr(got, f.name), getattr(want, f.name)
+        if isinstance(y, np.ndarray):
+            assert x.dtype == y.dtype and x.shape == y.shape, f.name
+            assert x.tolist() == y.tolist() if y.dtype == object else x.tobytes() == y.tobytes(), f.name
+        else:
+            assert x == y and type(x) is type(y), f.name
+
+
 def shared_file(rel: str) -> Path:
     """A file under ../shared/data, or skip the test when it is absent (a user's fresh clone)."""
     p = SHARED_DATA / rel

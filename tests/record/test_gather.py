@@ -3,14 +3,13 @@
 
 from __future__ import annotations
 
-from dataclasses import fields
-
 import numpy as np
 import pytest
 
 from cosim.record import TickRecord
 from cosim.record.gather import GatherPacker
 from cosim.record.sink import TickPacker, unpack_tick
+from tests.conftest import assert_same_record
 
 
 def _inputs(rng, n=4, m=5, n_pd=7, g=3, a=8, dtypes=(np.float64, np.int64)):
@@ -55,13 +54,7 @@ def test_gathered_tick_unpacks_as_the_record_packed_by_tick_packer(case):
         _, meta, bufs, _ = tp.pack(ref)
         want = unpack_tick(meta, b"".join(bytes(memoryview(b)) for b in bufs))
         assert want.equals(ref.canonical())
-        for f in fields(TickRecord):
-            a, b = getattr(got, f.name), getattr(want, f.name)
-            if isinstance(b, np.ndarray):
-                assert a.dtype == b.dtype and a.shape == b.shape, f.name
-                assert a.tolist() == b.tolist() if b.dtype == object else a.tobytes() == b.tobytes(), f.name
-            else:
-                assert a == b, f.name
+        assert_same_record(got, want)
         assert layout is gp.pack(**x)[0]  # one layout object per shape: the writer process keeps the last one
 
 

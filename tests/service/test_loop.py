@@ -16,7 +16,7 @@ import pytest
 
 from cosim.loop import CoSimulation, RunConfig, verify_log
 from cosim.record import iter_ticks, open_log
-from tests.conftest import write_tiny_scenario
+from tests.conftest import assert_same_record, write_tiny_scenario
 
 PER_TICK = ("/tf", "/uav/gps", "/scene/uavs", "/scene/links", "/pedestrians/points", "/uav/state", "/radio/links",
             "/rl/step")
@@ -217,8 +217,6 @@ def test_a_trained_checkpoint_flies_and_verifies(tiny, tmp_path):
 def test_the_loop_packs_what_tick_record_builds(tiny):
     """``step`` packs its record in one compiled pass (``GatherPacker``): unpacked, it must be ``tick_record``'s record
     made canonical, field for field and byte for byte, over episodes of other pedestrian counts and UAVs finishing."""
-    from dataclasses import fields
-
     from cosim.record.sink import unpack_tick
 
     with CoSimulation(RunConfig(scenario=str(tiny), seed=3, mavlink_udp=False)) as sim:
@@ -241,13 +239,6 @@ def test_the_loop_packs_what_tick_record_builds(tiny):
         modes = {tuple(ref.uav_mode.tolist()) for _, ref in seen}
         assert len(counts) > 1 and len(modes) > 1, (counts, modes)
         for (t_s, step, names, layout, buf), ref in seen:
-            got = unpack_tick((t_s, step, names, layout), buf)
-            for f in fields(ref):
-                x, y = getattr(got, f.name), getattr(ref, f.name)
-                if isinstance(y, np.ndarray):
-                    assert x.dtype == y.dtype and x.shape == y.shape, f.name
-                    assert x.tolist() == y.tolist() if y.dtype == object else x.tobytes() == y.tobytes(), f.name
-                else:
-                    assert x == y and type(x) is type(y), f.name
+            assert_same_record(unpack_tick((t_s, step, names, layout), buf), ref)
         assert sim.last_record.step == seen[-1][1].step
         assert not sim.last_record.uav_pos.flags.writeable  # a view of the sent buffer: read-only
