@@ -22,7 +22,6 @@ import struct
 import time
 from collections import deque
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 import numba
@@ -74,9 +73,9 @@ class FrameBatch(NamedTuple):
                 for s, a, b in zip(self.sysids, starts, self.ends, strict=True)]
 
 
-@dataclass(frozen=True)
-class FleetCommands:
-    """What the vehicles ask of the env this tick. Arrays are indexed by UAV (sysid - sysid_base)."""
+class FleetCommands(NamedTuple):
+    """What the vehicles ask of the env this tick. Arrays are indexed by UAV (sysid - sysid_base); ``policy`` and
+    ``armed`` may be read-only arrays shared with other ticks' commands."""
 
     t_sim_s: float
     vel_enu: np.ndarray  # (n, 3) m/s: the setpoint to apply (zero when disarmed or holding on target)
@@ -177,6 +176,13 @@ class Fleet:
         self._next_due: dict[str, float] = {}  # per transport: the earliest telemetry due (absent = recompute)
         self._frames: deque[Frame] | None = deque(maxlen=record_limit) if record_frames else None
         self._owner_names: dict[Source, str] = {}  # str(owner), per owner seen (commands() reports it every tick)
+        self._lane_key: bytes | None = None  # the policy link's per-tick datagram, as ``_feed`` recognises it
+        self._lane_targets: tuple[int, ...] = ()
+        self._lane_step = 1
+        #: what the last policy tick (``_take_policy_tick``) stored: (per UAV its setpoint, its split row; the
+        #: velocities (n, 3), the splits (n, m)); ``commands`` uses it while every vehicle still holds them
+        self._lane: tuple[tuple, np.ndarray, np.ndarray] | None = None
+        self._steady: tuple | None = None  # commands' fields that are the same while the policy flies every UAV
         self.counters = {"frames_overflow": 0, "setpoints_rejected": 0, "splits_rejected": 0, "commands": 0,
                          "commands_refused": 0, "encode_errors": 0}
         self._handlers: dict[str, Callable[[Transport, Source, Address | None, Any], None]] = {
@@ -228,6 +234,13 @@ class Fleet:
         self.policy_source = Source(POLICY_TRANSPORT, int(sysid), int(compid))
         for v in self.vehicles:
             v.policy = self.policy_source
+        # the rows (less the end offsets) that ``wire.decode_lean_rows`` gives for the link's own per-tick datagram
+        # (``PolicyLink.send_actions``): per UAV in order its velocity setpoint, then (m > 0) its whole split
+        codes = (LEAN_VELOCITY, LEAN_SPLIT) if self.state.n_power else (LEAN_VELOCITY,)
+        self._lane_key = np.array([(sysid, compid, s, px4.VEHICLE_COMPID, c) for s in self.sysids for c in codes],
+                                  np.int64).tobytes()
+        self._lane_targets = tuple(s for s in self.sysids for _ in codes)
+        self._lane_step = len(codes)
         return PolicyLink(self, tr, self.policy_source)
 
     def endpoint_address(self, name: str) -> Address:
@@ -256,6 +269,7 @@ class Fleet:
         self.state.set_home(self.state.home if home_enu is None else np.asarray(home_enu, float))
         for v in self.vehicles:
             v.reset()
+        self._lane = None
         # the sim clock restarts at 0: reschedule the policy link's telemetry; UDP links run on wall time and keep
         # their schedules (rescheduling them would send every stream of every vehicle at once)
         now = self._link_now(POLICY_TRANSPORT)
@@ -322,6 +336,32 @@ class Fleet:
 
     def commands(self) -> FleetCommands:
         """Per UAV: the velocity its mode asks for (ENU), who controls it, the latest power split."""
+        lane = self._lane
+        if lane is not None and self.state.have_state:  # the policy flies every UAV with the last tick it sent?
+            src, offboard = self.policy_source, Mode.OFFBOARD
+            held, vel, split = lane
+            for v, (sp, row) in zip(self.vehicles, held, strict=True):
+                if not (v.armed and v.mode is offboard and v.owner == src and v.setpoints.get(src) is sp
+                        and sp.pos_enu is None and (row is None or v.power_split is row)):
+                    break
+            else:  # (the loop below would give the same)
+                steady = self._steady
+                if steady is None:
+                    steady = self._steady = self._steady_fields()
+                return _tuple_new(FleetCommands, (self.state.t_sim, vel.copy(),
+                                                  split.copy() if split is not None else np.zeros((self.n, 0)),
+                                                  *steady))
+        return self._commands()
+
+    def _steady_fields(self) -> tuple:
+        """``FleetCommands``' controller, policy, armed, mode and owner while the policy flies every UAV."""
+        n = self.n
+        flags = np.ones(n, bool)
+        flags.flags.writeable = False
+        return ((Control.POLICY,) * n, flags, flags, (PX4_NAMES[Mode.OFFBOARD],) * n, (str(self.policy_source),) * n)
+
+    def _commands(self) -> FleetCommands:
+        """:meth:`commands` vehicle by vehicle."""
         names = self._owner_names
         have_state = self.state.have_state
         offboard, control_policy = Mode.OFFBOARD, Control.POLICY
@@ -441,6 +481,7 @@ class Fleet:
         wall = None  # one clock reading for the poll's lean frames (the frame log's wall stamp)
         now = None  # and one of the link's clock (the setpoints' receipt time)
         velocity, split, ignored, autopilot = LEAN_VELOCITY, LEAN_SPLIT, LEAN_IGNORED, px4.VEHICLE_COMPID
+        lane = self._lane_key if name == POLICY_TRANSPORT else None
         for data, addr in datagrams:
             stats.rx_datagrams += 1
             batch = lean(data, n_power)
@@ -450,8 +491,21 @@ class Fleet:
                     self._dispatch(tr, addr, header.srcSystem, header.srcComponent, msg.get_type(), msg,
                                    msg.get_msgbuf())
                 continue
-            rows, values = batch
+            arr, values = batch
             vel_rows, split_rows = values[:, :3], values[:, :n_power]  # (a row of each: one index, no slice)
+            if lane is not None and arr[:, 1:].tobytes() == lane:  # the policy's own tick: one frame (pair) per UAV
+                if now is None:
+                    now = self._link_now(name)
+                self._take_policy_tick(vel_rows, split_rows, now)
+                stats.rx_frames += len(arr)
+                if wall is None:
+                    wall = self._clock()
+                if frames is not None:
+                    self._log(frames, _tuple_new(FrameBatch, (wall, "in", name, self._lane_targets, data,
+                                                              tuple(arr[:, 0].tolist()))) if len(arr) > 1 else
+                              _tuple_new(Frame, (wall, "in", name, self._lane_targets[0], data)))
+                continue
+            rows = arr.tolist()
             start = 0
             kept: list[tuple[int, int, int]] = []  # (start, end, logged sysid) of the frames not our own echo
             last = None  # the sender of the frame before, and its Source (a datagram has one sender, most often)
@@ -507,6 +561,20 @@ class Fleet:
                 else:
                     for begin, end, tgt in kept:
                         self._log(frames, _tuple_new(Frame, (wall, "in", name, tgt, data[begin:end])))
+
+    def _take_policy_tick(self, vel_rows: np.ndarray, split_rows: np.ndarray, now: float) -> None:
+        """The policy link's per-tick datagram (``_lane_key``: per UAV its velocity setpoint, then its whole split),
+        decoded: each vehicle's :meth:`Vehicle.take_policy_action`, what ``_feed``'s frame-by-frame loop does for
+        these frames. Keeps what it stored for :meth:`commands`."""
+        src = self.policy_source
+        step = self._lane_step
+        with_split = step == 2
+        held = []
+        for i, v in enumerate(self.vehicles):
+            k = step * i
+            split = split_rows[k + 1] if with_split else None
+            held.append((v.take_policy_action(vel_rows[k], split, src, now), split))
+        self._lane = (tuple(held), vel_rows[::step], split_rows[1::2] if with_split else None)
 
     def _log(self, frames: deque, rec: Frame | FrameBatch) -> None:
         """Append to the frame log; counts the frames of the oldest record when a full log drops it."""

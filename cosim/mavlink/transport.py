@@ -19,7 +19,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from cosim.errors import CosimError
 from cosim.mavlink.signing import Signing, signing_timestamp_now
-from cosim.mavlink.wire import FastDecoder, decode_lean_batch
+from cosim.mavlink.wire import FastDecoder, decode_lean_rows
 
 Address = tuple[str, int]
 
@@ -75,12 +75,12 @@ class Parser:
         self._allowed = signing.allowed_ids if signing is not None else frozenset()
         self._streams: dict[tuple[int, int, int], int] = {}
 
-    def lean_batch(self, data: bytes, n_power: int) -> tuple[list[list[int]], np.ndarray] | None:
-        """``wire.decode_lean_batch`` of ``data`` (at most MAX_FRAMES_PER_DATAGRAM frames) when this link is
+    def lean_batch(self, data: bytes, n_power: int) -> tuple[np.ndarray, np.ndarray] | None:
+        """``wire.decode_lean_rows`` of ``data`` (at most MAX_FRAMES_PER_DATAGRAM frames) when this link is
         unsigned; None for anything else, which goes through :meth:`parse`."""
         if self._signing is not None:
             return None
-        batch = decode_lean_batch(data, n_power)
+        batch = decode_lean_rows(data, n_power)
         return batch if batch is not None and len(batch[0]) <= MAX_FRAMES_PER_DATAGRAM else None
 
     def _reset(self) -> None:

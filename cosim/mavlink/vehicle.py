@@ -529,6 +529,24 @@ class Vehicle:
         if self.mode is Mode.OFFBOARD and src != self.owner:
             self.setpoints_ignored += 1
 
+    def take_policy_action(self, vel_enu: np.ndarray, split: np.ndarray | None, src: Source, now: float) -> Setpoint:
+        """The policy link's frames of one tick for this vehicle, decoded and checked by ``wire.decode_lean_batch``:
+        :meth:`set_velocity_setpoint` then, with ``split`` (m values), :meth:`set_power_split`, as one call.
+        ``src`` must be :attr:`policy` (``Fleet._feed`` makes sure); returns the setpoint as stored."""
+        self._sp_seq += 1
+        setpoints = self.setpoints
+        sp = setpoints[src] = Setpoint(src, now, self._sp_seq, vel_enu, None, None)
+        if len(setpoints) > MAX_SETPOINT_SOURCES:
+            oldest = min((sp for s, sp in setpoints.items() if s != self.owner), key=lambda sp: sp.seq)
+            del setpoints[oldest.source]
+        if self.mode is Mode.OFFBOARD and src != self.owner:
+            self.setpoints_ignored += 1
+        if split is not None:
+            self.power_split = split
+            self.power_split_source = src
+            self._split_pending = None
+        return sp
+
     def set_power_split(self, values: np.ndarray, src: Source) -> bool:
         """:meth:`handle_power_split`'s common case, decoded and checked by ``wire.decode_lean_batch``: the whole
         split (m finite values, kept as given) in one frame; False unless it comes from the policy link."""

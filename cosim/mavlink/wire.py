@@ -516,8 +516,14 @@ def decode_lean_batch(data: bytes, n_power: int) -> tuple[list[list[int]], np.nd
     (its end offset in ``data``, sender, target, a ``LEAN_*`` code) and a row of ``values``: for LEAN_VELOCITY the
     velocity in ENU (``Vehicle.handle_setpoint``'s conversion of the float32 fields), for LEAN_SPLIT the m values.
     None if any byte of ``data`` is anything else (the caller hands it to the full parser, which counts it)."""
+    batch = decode_lean_rows(data, n_power)
+    return (batch[0].tolist(), batch[1]) if batch is not None else None
+
+
+def decode_lean_rows(data: bytes, n_power: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """:func:`decode_lean_batch` with the rows as an (frames, 6) int64 array."""
     rows, vals = _decode_lean_batch(np.frombuffer(data, np.uint8), int(n_power), _LEAN_CONSTS)
-    return (rows.tolist(), vals) if len(rows) else None
+    return (rows, vals) if len(rows) else None
 
 
 def scan_frames(data: bytes) -> list[int] | None:

@@ -439,3 +439,55 @@ def test_a_ground_function_is_asked_only_when_landing_detection_needs_it() -> No
         f.publish_state(3.0, low, np.zeros((3, 3)), np.ones(3), ground_z_m=lambda x, y: np.full(3, np.nan))
         with pytest.raises(ValueError, match="ground_z_m"):
             f.state.ground_z  # noqa: B018
+
+
+@pytest.mark.parametrize(("n", "m"), [(1, 0), (3, 0), (3, 2), (4, 30)])
+def test_the_policy_tick_taken_at_once_is_the_frame_by_frame_result(n: int, m: int) -> None:
+    """The policy link's per-tick datagram, recognised and taken in one call per vehicle (``Fleet._feed``'s lane),
+    leaves every vehicle, counter and frame-log record as the frame-by-frame path does, and ``commands`` (its
+    steady-state shortcut) says what the vehicle-by-vehicle ``_commands`` says, through mode changes, a vehicle
+    held by another source, a split from a second datagram, and re-engaging."""
+    from cosim.mavlink import wire
+    from cosim.mavlink.px4 import Mode
+    from cosim.mavlink.vehicle import Setpoint, Source
+
+    clocks = [Clock(), Clock()]
+    (lane, lane_link), (ref, ref_link) = (start(n_power=m, clock=c, n=n) for c in clocks)
+    ref._lane_key = None  # the frame-by-frame path only
+    rng = np.random.default_rng(n * 100 + m)
+    gcs = Source("gcs", 255, 190)
+    shortcuts = 0
+    with lane, ref:
+        for k in range(60):
+            vel, split = rng.normal(size=(n, 3)) * 5, rng.random((n, m))
+            event = k % 9
+            for f, link, clock in ((lane, lane_link, clocks[0]), (ref, ref_link, clocks[1])):
+                clock.advance(0.01)
+                f.publish_state(k * 0.5, f.state.home + [0, 0, 10 + k], vel, np.ones(n))
+                link.send_actions(vel, split if m else None)
+                if event == 3 and m:  # a second datagram in the same poll: the first UAV's split alone
+                    for payload in power_split_payloads(f.state.time_boot_ms, split[0][::-1].copy()):
+                        link._send_payload(wire.TUNNEL, wire.tunnel_payload(f.sysids[0], 1, TUNNEL_POWER_SPLIT,
+                                                                             payload))
+                f.poll()
+                v = f.vehicles[k % n]
+                if event == 5:
+                    link.set_mode(k % n, Mode.HOLD)
+                elif event == 6:
+                    v.setpoints[gcs] = Setpoint(gcs, f.state.t_sim, 999, np.ones(3), None, None)
+                    v.owner = gcs
+                elif event == 8:
+                    link.engage()
+            a, b = lane.commands(), ref.commands()
+            shortcuts += lane._steady is not None and a.policy is lane._steady[1]  # (the shortcut's shared array)
+            for fa, fb, fc in zip(a, b, lane._commands(), strict=True):
+                if isinstance(fa, np.ndarray):
+                    assert fa.dtype == fb.dtype and np.array_equal(fa, fb) and np.array_equal(fa, fc)
+                else:
+                    assert fa == fb == fc
+            assert [v.snapshot() for v in lane.vehicles] == [v.snapshot() for v in ref.vehicles]
+            assert [v.setpoints_ignored for v in lane.vehicles] == [v.setpoints_ignored for v in ref.vehicles]
+            assert lane.stats == ref.stats
+            la, lb = lane.drain_frame_log(), ref.drain_frame_log()
+            assert la == lb and len(la) >= 1
+    assert shortcuts >= 20  # (most ticks: every UAV flown by the policy)
