@@ -9,8 +9,9 @@ operations, applied in order to one
 
 - ``("init", kwargs)`` first (followed by a flush the recorder waits for): frame origin, static scene,
   metadata, attachments, compression, chunk size, ...
-- ``("tick", ns, meta)`` (at most one per message; ``sink.pack_tick``: its arrays are the raw bytes; the
-  meta's layout is None when it is the previous tick's),
+- ``("tick", ns, meta, nbytes)`` (``sink.pack_tick``: its arrays are the next ``nbytes`` of the message's raw
+  bytes, so a message may carry several ticks in order; without ``nbytes``, the rest of them; the meta's layout is
+  None when it is the previous tick's),
   ``("mav", ns, t_s, topic, sysid, raw)``, ``("mavs", ns, t_s, [(topic, sysid, raw), ...])`` (frames of one time),
   ``("mavd", ns, t_s, [(topic, (sysid, ...), data, (end, ...)), ...])`` (datagrams of frames of one time),
   ``("log", ns, text, level, name)``
@@ -113,8 +114,8 @@ class _Server:
         self.failed = True
         self.reply(("error", traceback.format_exc()))
 
-    def apply(self, op: tuple, raw: bytes) -> bool:
-        """Apply one operation (``raw``: its message's raw bytes); False once the file is closed."""
+    def apply(self, op: tuple, raw: bytes | memoryview) -> bool:
+        """Apply one operation (``raw``: a tick's arrays); False once the file is closed."""
         kind = op[0]
         if kind == "close":
             self.close()
@@ -207,10 +208,15 @@ class _Server:
                 if len(buf) - first < n + n_raw:
                     break
                 batch = pickle.loads(bytes(buf[first:first + n]))
-                raw = buf[first + n:first + n + n_raw]  # (a bytearray: the tick's arrays are writable views of it)
+                raw = memoryview(buf[first + n:first + n + n_raw])  # (of a bytearray: writable views for the ticks)
                 at = first + n + n_raw
+                cursor = 0  # the next tick's arrays in ``raw``
                 for op in batch:
-                    if not self.apply(op, raw):
+                    part = raw
+                    if op[0] == "tick":
+                        end = cursor + op[3] if len(op) > 3 else n_raw
+                        part, cursor = raw[cursor:end], end
+                    if not self.apply(op, part):
                         return
                 if self.mirrored:
                     self.reply(("mirror", self.mirrored))

@@ -17,6 +17,7 @@ from __future__ import annotations
 import atexit
 import contextlib
 import fcntl
+import math
 import operator
 import os
 import signal
@@ -28,6 +29,7 @@ import weakref
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from threading import get_ident
+from time import monotonic as _monotonic
 from typing import TYPE_CHECKING, Any, BinaryIO
 
 import cosim
@@ -56,6 +58,11 @@ WRITERS = ("process", "inline")
 _PIPE_BYTES = 1 << 20  # the hand-off pipe's capacity (Linux): ~100 paper-scale ticks of slack for the writer
 _lt = operator.lt
 _MAX_PENDING = 512  # MAVLink frames / log lines held back for the next tick's hand-off before they go alone
+#: ``write_packed_tick``: ticks coming faster than this (s) after the last hand-off are held and handed over together
+#: (one pipe write for several ticks), at most ``_MAX_HELD_TICKS`` of them; the writer process looks at its input
+#: every ``proc.POLL_S`` anyway
+HOLD_S = proc.POLL_S
+_MAX_HELD_TICKS = 32
 
 
 class RecorderClosedError(RuntimeError):
@@ -140,18 +147,19 @@ class _WriterProcess:
             self._reader.join(timeout=5)
             raise RecorderError(self.error or "the MCAP writer process is gone") from None
 
-    def sync(self, ops: list[tuple]) -> None:
-        """Send ``ops`` and a flush, and wait until the writer has done them."""
+    def sync(self, ops: list[tuple], buffers: Sequence[Any] = (), raw_len: int | None = None) -> None:
+        """Send ``ops`` (with their ticks' ``buffers``) and a flush, and wait until the writer has done them."""
         self._token += 1
         ev = self._acks[self._token] = threading.Event()
-        self.send([*ops, ("flush", self._token)])
+        self.send([*ops, ("flush", self._token)], buffers, raw_len)
         ev.wait()
 
-    def close(self, ops: list[tuple]) -> None:
-        """Send ``ops`` and ``close``, then wait for the writer to finish the file and exit."""
+    def close(self, ops: list[tuple], buffers: Sequence[Any] = (), raw_len: int | None = None) -> None:
+        """Send ``ops`` (with their ticks' ``buffers``) and ``close``, then wait for the writer to finish the file
+        and exit."""
         try:
             with contextlib.suppress(RecorderError):
-                self.send([*ops, ("close",)])
+                self.send([*ops, ("close",)], buffers, raw_len)
         finally:
             if self._out is not None:
                 os.close(self._out)
@@ -196,6 +204,9 @@ class Recorder:
         self._specs = channel_specs()
         self._pending: list[tuple] = []  # process writer: operations not handed over yet
         self._held = 0  # MAVLink frames and log lines among them
+        self._bufs: list[Any] = []  # the buffers of the ticks among them, in order
+        self._raw = 0  # their length in bytes
+        self._last_handoff = -math.inf  # time.monotonic() of the last hand-off
         self._packer = TickPacker()
         self._sent_layout: tuple | None = None  # the tick layout the writer process has (it keeps the last)
         self._mirror: Callable[[str, int, bytes], None] | None = None
@@ -276,10 +287,16 @@ class Recorder:
         if self._proc is not None and self._proc.error is not None:
             raise RecorderError(f"{self.path}: the MCAP writer failed:\n{self._proc.error}")
 
-    def _handoff(self, buffers: Sequence[Any] = (), raw_len: int | None = None) -> None:
+    def _take(self) -> tuple[list[tuple], list[Any], int]:
+        """The pending operations, their ticks' buffers and those buffers' length, taken (lock held)."""
+        out = self._pending, self._bufs, self._raw
+        self._pending, self._held, self._bufs, self._raw = [], 0, [], 0
+        return out
+
+    def _handoff(self) -> None:
         """Send the pending operations to the writer process (lock held)."""
-        ops, self._pending, self._held = self._pending, [], 0
-        self._proc.send(ops, buffers, raw_len)  # type: ignore[union-attr]
+        self._proc.send(*self._take())  # type: ignore[union-attr]
+        self._last_handoff = _monotonic()
 
     def write_tick(self, tick: TickRecord, *, trusted: bool = False) -> None:
         """Record one tick (times must strictly increase). Raises ValueError on bad shapes.
@@ -306,13 +323,14 @@ class Recorder:
         t_s = float(t_s)
         meta = (t_s, int(step), modes, layout)
         tk = unpack_tick(meta, buf) if self._sink is not None else None
-        self._put_tick(t_s, tk, meta, (buf,), buf.nbytes, check=False, datagrams=datagrams or None)
+        self._put_tick(t_s, tk, meta, (buf,), buf.nbytes, check=False, datagrams=datagrams or None, hold=True)
 
     def _put_tick(self, t_s: float, tk: TickRecord | None, meta: tuple | None, buffers: Any, raw_len: int,
-                  check: bool, datagrams: list | None = None) -> None:
+                  check: bool, datagrams: list | None = None, hold: bool = False) -> None:
         """``write_tick``'s common part: a canonical record ``tk`` (inline, or to pack), or one already packed
         (meta, buffers) for the writer process; ``check``: the serving antennas against the scene; ``datagrams``:
-        a ``"mavd"`` operation's frames at the tick's time, written after it."""
+        a ``"mavd"`` operation's frames at the tick's time, written after it; ``hold``: the buffers are the
+        recorder's to keep (nobody writes into them), so the tick may wait for the next hand-off (``HOLD_S``)."""
         ns = round(t_s * 1e9)
         if not 0 <= ns < 2**63:
             ns_of(t_s)  # raises
@@ -341,12 +359,16 @@ class Recorder:
                     layout = meta[3]
                     if layout is self._sent_layout:  # the writer process keeps the last layout it was sent
                         meta = (*meta[:3], None)
-                    ops, self._pending, self._held = self._pending, [], 0
-                    ops.append(("tick", ns, meta))
+                    ops = self._pending
+                    ops.append(("tick", ns, meta, raw_len))
                     if datagrams is not None:  # (after the tick, as when held for the next hand-off)
                         ops.append(("mavd", ns, t_s, datagrams))
-                    self._proc.send(ops, buffers, raw_len)  # type: ignore[union-attr]
+                    self._bufs.extend(buffers)
+                    self._raw += raw_len
                     self._sent_layout = layout
+                    if (not hold or len(self._bufs) >= _MAX_HELD_TICKS
+                            or _monotonic() - self._last_handoff >= HOLD_S):
+                        self._handoff()
                 self._ticks += 1
                 self._last_ns = ns
                 self._dirty = True
@@ -468,8 +490,7 @@ class Recorder:
                 if self._sink is not None:
                     self._sink.flush()
                 else:
-                    ops, self._pending, self._held = self._pending, [], 0
-                    self._proc.sync(ops)  # type: ignore[union-attr]
+                    self._proc.sync(*self._take())  # type: ignore[union-attr]
                 self._dirty = False
             self._check_open()
         finally:
@@ -509,8 +530,7 @@ class Recorder:
                     if self._sink is not None:
                         self._sink.finish()
                     else:
-                        ops, self._pending, self._held = self._pending, [], 0
-                        self._proc.close(ops)  # type: ignore[union-attr]
+                        self._proc.close(*self._take())  # type: ignore[union-attr]
                 finally:
                     atexit.unregister(self._atexit)
                 if self._proc is not None and self._proc.error is not None:

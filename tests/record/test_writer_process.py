@@ -263,12 +263,7 @@ def test_mavlink_datagrams_write_the_frames_file(tmp_path):
     gather = GatherPacker()
 
     def packed(tk):
-        k, g = len(tk.pd_ids), len(tk.gd_xyz)
-        layout, buf = gather.pack(tk.uav_pos, tk.uav_vel, tk.uav_battery_frac, tk.uav_energy_j, tk.pd_xyz,
-                                  np.arange(k), tk.pd_ids, tk.gd_xyz, tk.serving_antenna, tk.sinr_ub_db, tk.link_dev,
-                                  tk.link_mask, np.append(np.arange(g + k), -1), tk.link_capacity_bps,
-                                  tk.power_split, np.reshape(tk.action, (len(tk.uav_pos), -1)), tk.r, tk.r_hat, tk.qos)
-        return tk.t_s, tk.step, tk.uav_mode.tolist(), layout, buf
+        return _packed(gather, tk)
 
     def write(path, writer, datagrams):
         with Recorder(path, frame=FRAME, static=scene, flush_interval_s=None, writer=writer) as rec:
@@ -303,3 +298,65 @@ def test_mavlink_datagrams_write_the_frames_file(tmp_path):
             rec.write_mavlink_datagrams(0.0, bad)
     rec.close()
     assert {t.topic: t.count for t in open_log(tmp_path / "bad.mcap").topics}.get("/mavlink/to_uav", 0) == 0
+
+
+def _packed(gather: GatherPacker, tk) -> tuple:
+    """``tk`` as the loop hands it to ``write_packed_tick`` (its link devices of unused slots -1)."""
+    k, g = len(tk.pd_ids), len(tk.gd_xyz)
+    layout, buf = gather.pack(tk.uav_pos, tk.uav_vel, tk.uav_battery_frac, tk.uav_energy_j, tk.pd_xyz,
+                              np.arange(k), tk.pd_ids, tk.gd_xyz, tk.serving_antenna, tk.sinr_ub_db, tk.link_dev,
+                              tk.link_mask, np.append(np.arange(g + k), -1), tk.link_capacity_bps,
+                              tk.power_split, np.reshape(tk.action, (len(tk.uav_pos), -1)), tk.r, tk.r_hat, tk.qos)
+    return tk.t_s, tk.step, tk.uav_mode.tolist(), layout, buf
+
+
+def test_packed_ticks_coming_fast_are_handed_over_together(tmp_path, monkeypatch):
+    """``write_packed_tick``s that come within ``HOLD_S`` of the last hand-off wait and go together (at most
+    ``_MAX_HELD_TICKS`` to a pipe message), with what was written between them in order; flush and close take what
+    is held. The file is the one the inline writer writes, with the tick layout changing inside a message."""
+    import cosim.record.writer as writer_mod
+
+    from .helpers import heartbeat
+
+    scene = synthetic_scene()
+    ticks = []
+    for k, tk in enumerate(synthetic_ticks(75, scene)):
+        n_pd = (50, 50, 3, 0, 50, 7)[k % 6]
+        ticks.append(dataclasses.replace(tk, pd_xyz=tk.pd_xyz[:n_pd], pd_ids=tk.pd_ids[:n_pd],
+                                         link_dev=np.where(tk.link_mask, tk.link_dev, -1)))
+    for tk in ticks:
+        tk.link_mask = np.asarray(tk.link_mask) & (np.asarray(tk.link_dev) < len(scene.gd_xyz) + len(tk.pd_ids))
+        tk.link_dev = np.where(tk.link_mask, tk.link_dev, -1)
+    gather = GatherPacker()
+
+    def write(path, writer, sends=None):
+        with Recorder(path, frame=FRAME, static=scene, flush_interval_s=None, writer=writer) as rec:
+            if sends is not None:
+                real = rec._proc.send
+                rec._proc.send = lambda ops, *a: (sends.append([op[0] for op in ops]), real(ops, *a))[1]
+            for k, tk in enumerate(ticks):
+                rec.write_packed_tick(*_packed(gather, tk))
+                if k % 4 == 1:
+                    rec.write_mavlink(tk.t_s, "from_uav", 1, heartbeat(k, k))
+                if k == 69:
+                    rec.flush()
+                    if sends is not None:
+                        assert sends[-1][-1] == "flush"
+                        flushed.append(sends[-1].count("tick"))
+        return path.read_bytes()
+
+    monkeypatch.setattr(writer_mod, "HOLD_S", 60.0)  # every tick after the first comes "fast"
+    sends: list[list[str]] = []
+    flushed: list[int] = []
+    ref = write(tmp_path / "inline.mcap", "inline")
+    assert write(tmp_path / "held.mcap", "process", sends) == ref
+    per_message = [ops.count("tick") for ops in sends if "tick" in ops]
+    # the first tick goes alone (no hand-off before it), then 32 at a time, then the flush's 5 and close's 5
+    assert per_message == [1, writer_mod._MAX_HELD_TICKS, writer_mod._MAX_HELD_TICKS, 5, 5], per_message
+    assert sum(ops.count("mav") for ops in sends) == sum(k % 4 == 1 for k in range(len(ticks)))
+    assert sends[-1][-1] == "close"
+    monkeypatch.setattr(writer_mod, "HOLD_S", 0.0)  # each tick at once
+    sends.clear()
+    assert write(tmp_path / "each.mcap", "process", sends) == ref
+    assert [ops.count("tick") for ops in sends if "tick" in ops] == [1] * len(ticks)
+    assert flushed == [5, 0]  # held: the flush took the ticks since the last hand-off; each at once: none left
