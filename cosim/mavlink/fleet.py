@@ -119,25 +119,28 @@ _HEADING_MIN_SPEED = 0.3
 
 @numba.njit(cache=True)
 def _state_in(pos: np.ndarray, vel: np.ndarray, bat: np.ndarray, ground: np.ndarray, heading: np.ndarray,
-              course: bool, min_speed: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
-    """``publish_state``'s copies of the env's state, the finiteness checks and, with ``course``, the heading from
-    the horizontal velocity (compass: 0 north, clockwise) of the UAVs faster than ``min_speed``, else as it was.
-    The last value: 0, or which input has a non-finite value (1 pos, 2 vel, 3 battery, 4 ground, 5 heading)."""
+              course: bool, min_speed: float, st_pos: np.ndarray, st_vel: np.ndarray, st_bat: np.ndarray,
+              st_ground: np.ndarray, st_heading: np.ndarray) -> int:
+    """``publish_state``'s finiteness checks, then its copies of the env's state into the state's own arrays
+    (``st_*``; ``ground`` and ``heading`` may be ``st_ground`` and ``st_heading`` themselves) and, with ``course``,
+    the heading from the horizontal velocity (compass: 0 north, clockwise) of the UAVs faster than ``min_speed``,
+    else as it was. Returns 0, or (nothing written) which input has a non-finite value (1 pos, 2 vel, 3 battery,
+    4 ground, 5 heading)."""
     n = pos.shape[0]
-    p = pos.copy()
-    v = vel.copy()
-    b = bat.copy()
-    g = ground.copy()
-    h = heading.copy()
-    for k, a in enumerate((p.ravel(), v.ravel(), b, g, h)):
+    for k, a in enumerate((pos.ravel(), vel.ravel(), bat, ground, heading)):
         for x in a:
             if not np.isfinite(x):
-                return p, v, b, g, h, k + 1
+                return k + 1
+    st_pos[:] = pos
+    st_vel[:] = vel
+    st_bat[:] = bat
+    st_ground[:] = ground
+    st_heading[:] = heading
     if course:
         for i in range(n):
-            if math.hypot(v[i, 0], v[i, 1]) > min_speed:
-                h[i] = math.atan2(v[i, 0], v[i, 1])
-    return p, v, b, g, h, 0
+            if math.hypot(st_vel[i, 0], st_vel[i, 1]) > min_speed:
+                st_heading[i] = math.atan2(st_vel[i, 0], st_vel[i, 1])
+    return 0
 
 
 class Fleet:
@@ -304,33 +307,32 @@ class Fleet:
             raise ValueError("publish_state: non-finite state or negative time")
         asf = np.asarray
         pos, vel, bat = asf(pos_enu, float).reshape(n, 3), asf(vel_enu, float).reshape(n, 3), asf(battery_frac, float)
-        # copies (the state keeps its own), the finiteness check and the course, in one compiled pass
+        voltage = None
+        if battery_voltage_v is not None:
+            voltage = np.array(battery_voltage_v, dtype=float).reshape(n)
+            if not all_finite(voltage):
+                raise ValueError("publish_state: non-finite battery_voltage_v")
+        # the finiteness checks, the copies and the course in one compiled pass
         lazy_ground = callable(ground_z_m)
         ground = st._ground_z if ground_z_m is None or lazy_ground else asf(ground_z_m, float).reshape(n)
         heading = st.heading if heading_rad is None else asf(heading_rad, float).reshape(n)
-        out = _state_in(pos, vel, bat.reshape(n), ground, heading, heading_rad is None, _HEADING_MIN_SPEED)
-        bad = out[5]
+        # (the state's arrays are its own: written in place, after the checks)
+        bad = _state_in(pos, vel, bat.reshape(n), ground, heading, heading_rad is None, _HEADING_MIN_SPEED, st.pos,
+                        st.vel, st.battery, st._ground_z, st.heading)
         if bad:
             if bad == 4:
                 raise ValueError("publish_state: non-finite ground_z_m")
             if bad == 5:
                 raise ValueError("publish_state: non-finite heading_rad")
             raise ValueError("publish_state: non-finite state or negative time")
-        voltage = None
-        if battery_voltage_v is not None:
-            voltage = np.array(battery_voltage_v, dtype=float).reshape(n)
-            if not all_finite(voltage):
-                raise ValueError("publish_state: non-finite battery_voltage_v")
         if st.have_state and t_sim_s > st.t_sim:
             st.dt_last = float(t_sim_s) - st.t_sim
         st.t_sim = float(t_sim_s)
-        st.pos, st.vel, st.battery = out[0], out[1], out[2]
         st.voltage = voltage  # None: default_voltage(bat), when telemetry asks
         if lazy_ground:
             st.ground_from(ground_z_m)  # type: ignore[arg-type]
         elif ground_z_m is not None:
-            st.ground_z = out[3]
-        st.heading = out[4]
+            st.ground_z = st._ground_z  # (written above; a pending ground function dropped)
         st.have_state = True
         st.invalidate()
 

@@ -358,6 +358,9 @@ def test_publish_state_copies_checks_and_takes_the_course() -> None:
             heading = st.heading.copy()
             for mine, theirs in ((st.pos, pos), (st.vel, vel), (st.battery, bat), (st.ground_z, ground)):
                 assert np.array_equal(mine, theirs) and not np.shares_memory(mine, theirs)
+            if k == 1:
+                own = [id(a) for a in (st.pos, st.vel, st.battery, st.heading)]
+            assert [id(a) for a in (st.pos, st.vel, st.battery, st.heading)] == own  # (written in place)
             assert st.t_sim == k * 0.5 and st.dt_last == 0.5 or k == 1
         given = np.array([0.1, 0.2, 0.3])
         f.publish_state(20.0, pos, vel * 10, bat, heading_rad=given)
@@ -368,11 +371,14 @@ def test_publish_state_copies_checks_and_takes_the_course() -> None:
                          ({"ground_z_m": np.array([0.0, 0.0, np.nan])}, "ground_z_m"),
                          ({"heading_rad": np.array([np.nan, 0.0, 0.0])}, "heading_rad"),
                          ({"battery_voltage_v": np.array([np.nan, 0.0, 0.0])}, "battery_voltage_v")):
-            args = {"pos_enu": pos, "vel_enu": vel, "battery_frac": bat, **kw}
-            before = f.state.pos.copy()
+            args = {"pos_enu": pos * 2, "vel_enu": vel * 2, "battery_frac": bat / 2, "ground_z_m": ground * 2,
+                    "heading_rad": given * 2, **kw}
+            st = f.state
+            before = [a.copy() for a in (st.pos, st.vel, st.battery, st.ground_z, st.heading)]
             with pytest.raises(ValueError, match=what):
                 f.publish_state(21.0, **args)
-            assert np.array_equal(f.state.pos, before) and f.state.t_sim == 20.0  # nothing taken from a bad state
+            after = (st.pos, st.vel, st.battery, st.ground_z, st.heading)
+            assert all(np.array_equal(a, b) for a, b in zip(after, before, strict=True)) and st.t_sim == 20.0
 
 
 def test_the_frame_log_keeps_a_policy_datagram_as_one_record() -> None:
