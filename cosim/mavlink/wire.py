@@ -338,10 +338,10 @@ def _pack_policy_tick(t_ms: int, seq: int, sysids: np.ndarray, vel_ned: np.ndarr
 
 @numba.njit(cache=True)
 def _pack_policy_tick_enu(t_ms: int, seq: int, sysids: np.ndarray, vel_enu: np.ndarray, split: np.ndarray,
-                          c: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+                          c: np.ndarray) -> tuple[np.ndarray, int, int]:
     """``_pack_policy_tick`` of ENU velocities and a split given as float64 (n, m, m = 0: no split): made float32
-    and NED here; the third value is 0, or 1 / 2 when a velocity / split value is not a finite float32 (nothing
-    packed then)."""
+    and NED here -> (the frames, how many, 0), or (nothing, 0, 1 / 2) when a velocity / split value is not a finite
+    float32."""
     n = sysids.shape[0]
     v32 = np.empty((n, 3), np.float32)
     for i in range(n):  # ENU -> NED: north = y, east = x, down = -z
@@ -349,15 +349,15 @@ def _pack_policy_tick_enu(t_ms: int, seq: int, sysids: np.ndarray, vel_enu: np.n
         v32[i, 1] = vel_enu[i, 0]
         v32[i, 2] = -vel_enu[i, 2]
     if not np.all(np.isfinite(v32)):
-        return np.empty(0, np.uint8), np.empty(0, np.int64), 1
+        return np.empty(0, np.uint8), 0, 1
     s32 = np.empty(split.shape, np.float32)
     for i in range(n):
         for j in range(split.shape[1]):
             s32[i, j] = split[i, j]
     if not np.all(np.isfinite(s32)):
-        return np.empty(0, np.uint8), np.empty(0, np.int64), 2
+        return np.empty(0, np.uint8), 0, 2
     out, ends = _pack_policy_tick(t_ms, seq, sysids, v32.view(np.uint8), s32.view(np.uint8), c)
-    return out, ends, 0
+    return out, len(ends), 0
 
 
 class PolicyTickPacker:
@@ -396,11 +396,11 @@ class PolicyTickPacker:
         s = self._no_split64 if split is None else split
         if s.shape[1] > 30:
             raise ValueError("PolicyTickPacker: at most 30 power split values per UAV")
-        buf, ends, bad = _pack_policy_tick_enu(int(t_ms) & 0xFFFFFFFF, int(seq), self.sysids, vel_enu, s, self._c)
+        buf, count, bad = _pack_policy_tick_enu(int(t_ms) & 0xFFFFFFFF, int(seq), self.sysids, vel_enu, s, self._c)
         if bad:
             raise ValueError(f"{'vel_enu' if bad == 1 else 'power_split'}: a value is not a finite float32 "
                              "(MAVLink's type)")
-        return buf.tobytes(), len(ends)
+        return buf.tobytes(), count
 
 
 # --- a datagram of such frames, checked and decoded in one compiled pass ----------------------------------------
