@@ -7,14 +7,11 @@ loop with both off (policy -> env.step); and the bare ``libsumo.simulationStep``
 Each episode runs with MAVLink + MCAP on, then again (same seed) with both off, so both see the same ticks; the first
 ``--warmup`` pairs are not timed (in a process's first episodes numba loads its compiled kernels and the MCAP writer
 process its lazily built parts: transients of a run's start, which the ~30-tick episodes here would overweight).
-The process is pinned to one CPU (``--cpu``, default 0), so that both variants run on the same one: on a VM the
-vCPUs are not alike, and unpinned the two variants' episodes may land on different ones (each starts after a wait
-that the scheduler may end on either), which made the overhead swing between +12 and +54 % from run to run
-(``benchmarks/results/tick.md``). Timings still drift between runs on a shared VM: run it several times
-(``benchmarks/tick_calls.py`` counts the Python calls per tick, which do not drift). Targets: full tick <= 20x
-the bare SUMO step; MAVLink + MCAP add at most 30 % to the tick.
+Timings drift +-10 % between runs on a shared VM: run it several times (``benchmarks/tick_calls.py`` counts
+the Python calls per tick, which do not drift). Targets: full tick <= 20x the bare SUMO step; MAVLink + MCAP
+add at most 30 % to the tick.
 
-Run: ``python benchmarks/tick.py [--ticks N] [--cpu N | --cpu -1]``.
+Run: ``python benchmarks/tick.py [--ticks N]``.
 """
 
 from __future__ import annotations
@@ -36,26 +33,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from env_step import build  # noqa: E402
 
 
-def _pin(cpu: int) -> int | None:
-    """Pin this process to ``cpu`` (or, if it may not use it, the first CPU it may use); None for ``cpu < 0`` or
-    where the OS has no affinity call. On a VM the vCPUs need not be alike (on the 2-core dev VM the one taking
-    the virtio interrupts runs the env step ~20 % slower), and an unpinned run may do its two variants on different
-    ones: each episode starts after a wait, which the scheduler ends on either CPU."""
-    if cpu < 0 or not hasattr(os, "sched_setaffinity"):
-        return None
-    allowed = sorted(os.sched_getaffinity(0))
-    cpu = cpu if cpu in allowed else allowed[0]
-    os.sched_setaffinity(0, {cpu})
-    return cpu
-
-
-def _free_writer(on, cpus: list[int]) -> None:
-    """Let the MCAP writer process run on any CPU (it inherits this process's pinning)."""
-    pid = on.recorder.writer_pid if on.recorder is not None else None
-    if pid is not None and cpus:
-        os.sched_setaffinity(pid, cpus)
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--ticks", type=int, default=600, help="timed ticks per variant (default 600)")
@@ -64,12 +41,7 @@ def main() -> None:
                     help="episode pairs run untimed first (numba's cache loads, the writer process's first ticks)")
     ap.add_argument("--writer", choices=("process", "inline"), default="process",
                     help="MCAP writer: a writer process (default) or inline in the tick")
-    ap.add_argument("--cpu", type=int, default=0,
-                    help="CPU to pin this process to, so that both variants run on the same one (default 0, or the "
-                         "first this process may use; -1: not pinned). The MCAP writer process is not pinned")
     args = ap.parse_args()
-    cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
-    cpu = _pin(args.cpu)
     import libsumo
 
     from cosim.loop import CoSimulation, RunConfig
@@ -79,7 +51,6 @@ def main() -> None:
         on = CoSimulation(RunConfig(scenario=str(path), seed=0, out=Path(tmp) / "bench.mcap", record_writer=args.writer,
                                     endpoints=("gcs=udpout:127.0.0.1:24550", "api=udpout:127.0.0.1:24540")))
         env = on.env
-        _free_writer(on, cpus)
         t_full, t_bare, t_off = [], [], []
         pc = time.perf_counter
         seed, episodes = 0, 0
@@ -90,7 +61,6 @@ def main() -> None:
             # ticks taken in turn would give one variant the early ticks and the other the late ones)
             if episodes:
                 on.new_episode(seed, Path(tmp) / f"bench-{seed}.mcap")  # (untimed)
-                _free_writer(on, cpus)
             warm = episodes < args.warmup
             while env.agents:
                 t = pc()
@@ -119,8 +89,7 @@ def main() -> None:
             episodes += 1
         on.close()
     full, off, bare = (np.median(x) * 1e3 for x in (t_full, t_off, t_bare))
-    print(f"machine: {platform.machine()}, python {platform.python_version()}, 1 thread "
-          f"{'on CPU ' + str(cpu) if cpu is not None else 'not pinned'}; >= {args.ticks} ticks each; "
+    print(f"machine: {platform.machine()}, python {platform.python_version()}, 1 thread; >= {args.ticks} ticks each; "
           f"MCAP writer: {args.writer}")
     print(f"full tick (MAVLink + MCAP on)   median {full:.3f} ms  mean {np.mean(t_full) * 1e3:.3f} ms "
           f"-> {1e3 / full:.0f} ticks/s")

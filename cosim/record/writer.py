@@ -478,11 +478,6 @@ class Recorder:
     def closed(self) -> bool:
         return self._closed
 
-    @property
-    def writer_pid(self) -> int | None:
-        """The writer process's pid (``writer="process"``), else None."""
-        return self._proc.proc.pid if self._proc is not None else None
-
     def flush(self) -> None:
         """Close the current chunk and flush the file to the OS now (fsync too if asked); with the writer
         process, wait until it has written everything handed to it."""

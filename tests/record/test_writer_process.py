@@ -224,16 +224,10 @@ def test_a_killed_run_keeps_everything_it_handed_over(tmp_path):
 def test_inline_writer_and_bad_writer_name(tmp_path):
     scene = synthetic_scene()
     with Recorder(tmp_path / "i.mcap", frame=FRAME, static=scene, writer="inline", flush_interval_s=None) as rec:
-        assert rec.writer == "inline" and rec._proc is None and rec.writer_pid is None
+        assert rec.writer == "inline" and rec._proc is None
         for tk in synthetic_ticks(3, scene):
             rec.write_tick(tk)
     assert open_log(tmp_path / "i.mcap").ticks == 3
-    with Recorder(tmp_path / "p.mcap", frame=FRAME, static=scene, flush_interval_s=None) as rec:
-        pid = rec.writer_pid
-        assert pid is not None and pid != os.getpid()
-        os.kill(pid, 0)  # (alive: no error)
-    with pytest.raises(ProcessLookupError):  # close waited for it to exit
-        os.kill(pid, 0)
     with pytest.raises(ValueError, match="writer"):
         Recorder(tmp_path / "x.mcap", frame=FRAME, static=scene, writer="thread")
 
