@@ -183,8 +183,8 @@ class Fleet:
         self._lane_targets: tuple[int, ...] = ()
         self._lane_step = 1
         #: what the last policy tick (``_take_policy_tick``) stored: (per UAV its setpoint, its split row; the
-        #: velocities (n, 3), the splits (n, m)); ``commands`` uses it while every vehicle still holds them
-        self._lane: tuple[tuple, np.ndarray, np.ndarray] | None = None
+        #: velocities (n, 3), the splits (n, m) or None); ``commands`` uses it while every vehicle still holds them
+        self._lane: tuple[tuple, np.ndarray, np.ndarray | None] | None = None
         self._steady: tuple | None = None  # commands' fields that are the same while the policy flies every UAV
         self.counters = {"frames_overflow": 0, "setpoints_rejected": 0, "splits_rejected": 0, "commands": 0,
                          "commands_refused": 0, "encode_errors": 0}
