@@ -315,7 +315,8 @@ class Recorder:
                           datagrams: list[tuple[str, tuple[int, ...], bytes, tuple[int, ...]]] | None = None) -> None:
         """Record one tick given packed: ``layout`` and ``buf`` as :class:`cosim.record.gather.GatherPacker` packs
         them, ``modes`` a list of str (the co-simulation loop's path: no record object, no per-field plan). The same
-        time-order check as :meth:`write_tick` and the same file as for the unpacked record.
+        time-order check as :meth:`write_tick` and the same file as for the unpacked record. The recorder keeps
+        ``buf`` (and ``datagrams``) until it hands them over, up to ``HOLD_S`` later: do not write into them.
 
         ``datagrams``: the tick's MAVLink frames, recorded at its time in the same hand-off, as
         :meth:`write_mavlink_datagrams` takes them but with the topic (``types.MAVLINK_TOPICS``) in place of the
@@ -366,7 +367,7 @@ class Recorder:
                     self._bufs.extend(buffers)
                     self._raw += raw_len
                     self._sent_layout = layout
-                    if (not hold or len(self._bufs) >= _MAX_HELD_TICKS
+                    if (not hold or len(self._bufs) >= _MAX_HELD_TICKS  # (a held tick has one buffer)
                             or _monotonic() - self._last_handoff >= HOLD_S):
                         self._handoff()
                 self._ticks += 1
