@@ -25,6 +25,15 @@ _ERRORS = {
 
 
 @njit(cache=True, nogil=True)
+def _put_rows(out_f, o, a):  # pragma: no cover - compiled
+    """A 2-D array's values, row by row, into ``out_f`` from word ``o``."""
+    c = a.shape[1]
+    for i in range(a.shape[0]):
+        for j in range(c):
+            out_f[o + c * i + j] = a[i, j]
+
+
+@njit(cache=True, nogil=True)
 def _pack(out_f, out_i, out_b, off, pos, vel, soc, ec, pd_all, slots, ids, gd, serving, sinr, connected, cm,
           dev_map, cap, split, action, r, r_hat, qos):  # pragma: no cover - compiled
     n = pos.shape[0]
@@ -45,14 +54,8 @@ def _pack(out_f, out_i, out_b, off, pos, vel, soc, ec, pd_all, slots, ids, gd, s
     n_dev = dev_map.shape[0]
     # (field order: TickRecord's array fields; offsets in 8-byte words, the mask's in bytes. An index is checked
     # where it is used, before the read; on an error code the caller discards the buffer)
-    o = off[0]
-    for i in range(n):
-        for d in range(3):
-            out_f[o + 3 * i + d] = pos[i, d]
-    o = off[1]
-    for i in range(n):
-        for d in range(3):
-            out_f[o + 3 * i + d] = vel[i, d]
+    _put_rows(out_f, off[0], pos)
+    _put_rows(out_f, off[1], vel)
     o, o2 = off[2], off[3]
     for i in range(n):
         out_f[o + i] = soc[i]
@@ -65,10 +68,7 @@ def _pack(out_f, out_i, out_b, off, pos, vel, soc, ec, pd_all, slots, ids, gd, s
         for d in range(3):
             out_f[o + 3 * j + d] = pd_all[s, d]
         out_i[o2 + j] = ids[j]
-    o = off[6]
-    for g in range(gd.shape[0]):
-        for d in range(3):
-            out_f[o + 3 * g + d] = gd[g, d]
+    _put_rows(out_f, off[6], gd)
     o, o2 = off[7], off[8]
     for i in range(n):
         out_i[o + i] = serving[i]
@@ -85,11 +85,7 @@ def _pack(out_f, out_i, out_b, off, pos, vel, soc, ec, pd_all, slots, ids, gd, s
             out_b[ob + m * i + j] = cm[i, j]
             out_f[oc + m * i + j] = cap[i, j]
             out_f[os_ + m * i + j] = split[i, j]
-    o = off[13]
-    a = action.shape[1]
-    for i in range(n):
-        for j in range(a):
-            out_f[o + a * i + j] = action[i, j]
+    _put_rows(out_f, off[13], action)
     o, o2, o3 = off[14], off[15], off[16]
     for i in range(n):
         out_f[o + i] = r[i]
