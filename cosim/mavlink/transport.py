@@ -19,7 +19,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from cosim.errors import CosimError
 from cosim.mavlink.signing import Signing, signing_timestamp_now
-from cosim.mavlink.wire import _LEAN_CONSTS, FastDecoder, _decode_lean_batch
+from cosim.mavlink.wire import FastDecoder, decode_lean_rows
 
 Address = tuple[str, int]
 
@@ -80,8 +80,8 @@ class Parser:
         unsigned; None for anything else, which goes through :meth:`parse`."""
         if self._signing is not None:
             return None
-        rows, vals = _decode_lean_batch(np.frombuffer(data, np.uint8), n_power, _LEAN_CONSTS)  # (decode_lean_rows)
-        return (rows, vals) if 0 < len(rows) <= MAX_FRAMES_PER_DATAGRAM else None
+        batch = decode_lean_rows(data, n_power)
+        return batch if batch is not None and len(batch[0]) <= MAX_FRAMES_PER_DATAGRAM else None
 
     def _reset(self) -> None:
         m = self._mav
