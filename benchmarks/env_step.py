@@ -25,7 +25,7 @@ import numpy as np  # noqa: E402
 
 
 def build(folder: Path) -> Path:
-    from cosim.traffic.city import CityParams, build_city
+    from cosim.scenarios.city import CityParams, build_city
 
     build_city(folder, CityParams(seed=0, sites=10, gd_count=50, pd_min=50, pd_max=50), name="paper-scale")
     return folder / "scenario.toml"

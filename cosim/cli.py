@@ -213,7 +213,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.set_defaults(func=cmd_scenario_check)
     from cosim.fmeac import cli as fmeac_cli
     from cosim.record import cli as record_cli
-    from cosim.traffic import build_cli
+    from cosim.scenarios import build_cli
 
     build_cli.register(ssub)
     fmeac_cli.register(sub)

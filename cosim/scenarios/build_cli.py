@@ -89,7 +89,7 @@ def _params(cls: type, args: argparse.Namespace, **extra: Any) -> Any:
 
 
 def _heights(text: str):
-    from cosim.traffic.city import HeightDist
+    from cosim.scenarios.city import HeightDist
 
     parts = text.split(":")
     try:
@@ -110,7 +110,7 @@ def _print(reports: list, t0: float) -> None:
 
 
 def cmd_city(args: argparse.Namespace) -> int:
-    from cosim.traffic.city import CityParams, build_city
+    from cosim.scenarios.city import CityParams, build_city
 
     block = None if args.block is None else (args.block * 2 if len(args.block) == 1 else args.block)
     p = _params(CityParams, args, layout=args.layout, block_m=block, lanes=args.lanes, density=args.density,
@@ -121,8 +121,8 @@ def cmd_city(args: argparse.Namespace) -> int:
 
 
 def cmd_osm(args: argparse.Namespace) -> int:
-    from cosim.traffic.osm import build_osm
-    from cosim.traffic.scenario_files import ScenarioParams
+    from cosim.scenarios.osm import build_osm
+    from cosim.scenarios.scenario_files import ScenarioParams
 
     p = _params(ScenarioParams, args)
     t0 = time.perf_counter()
@@ -133,8 +133,8 @@ def cmd_osm(args: argparse.Namespace) -> int:
 
 
 def cmd_net(args: argparse.Namespace) -> int:
-    from cosim.traffic.osm import build_from_net
-    from cosim.traffic.scenario_files import ScenarioParams
+    from cosim.scenarios.osm import build_from_net
+    from cosim.scenarios.scenario_files import ScenarioParams
 
     p = _params(ScenarioParams, args)
     t0 = time.perf_counter()
@@ -145,7 +145,7 @@ def cmd_net(args: argparse.Namespace) -> int:
 
 
 def cmd_bundled(args: argparse.Namespace) -> int:
-    from cosim.traffic.bundled import BUNDLED, build_bundled, check_bundled, default_root
+    from cosim.scenarios.bundled import BUNDLED, build_bundled, check_bundled, default_root
 
     root = args.root or default_root()
     names = None if not args.only else [n.strip() for n in args.only.split(",") if n.strip()]

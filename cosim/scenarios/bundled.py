@@ -14,8 +14,8 @@ import tempfile
 from pathlib import Path
 
 from cosim.errors import CosimError
-from cosim.traffic.city import CityParams, HeightDist, build_city
-from cosim.traffic.scenario_files import BuildReport
+from cosim.scenarios.city import CityParams, HeightDist, build_city
+from cosim.scenarios.scenario_files import BuildReport
 
 MANIFEST = "BUNDLED.json"
 

@@ -18,8 +18,8 @@ from typing import Any
 import numpy as np
 
 from cosim.errors import DataError
+from cosim.scenarios.raster import Grid, draw_polyline, fill_polygon_mask
 from cosim.traffic.netfile import LaneGeom, PedestrianNetwork, strip_xml_header
-from cosim.traffic.raster import Grid, draw_polyline, fill_polygon_mask
 from cosim.traffic.sumo_tools import run_tool, tool
 from cosim.world.cellsites import write_opencellid
 from cosim.world.geo import GeoFrame
@@ -206,7 +206,7 @@ def write_gds_csv(path: Path, xy: np.ndarray) -> None:
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
 
 
-def uav_tasks(open_mask: np.ndarray, grid: Grid, rng: np.random.Generator, n: int, min_trip_m: float,
+def draw_uav_tasks(open_mask: np.ndarray, grid: Grid, rng: np.random.Generator, n: int, min_trip_m: float,
               z_range: tuple[float, float], file: Path) -> tuple[np.ndarray, np.ndarray]:
     """``n`` start/destination pairs (n, 3) on open ground at least ``min_trip_m`` apart."""
     cells = np.flatnonzero(open_mask.ravel())
@@ -427,7 +427,7 @@ def finish_scenario(out: Path, p: ScenarioParams, *, name: str, description: str
     write_gds_csv(out / "gds.csv", gds)
     clear = ~dilate(building, int(math.ceil(5.0 / p.res_m)))
     min_trip = min(p.uav_min_trip_m, 0.5 * math.hypot(bounds[2] - bounds[0], bounds[3] - bounds[1]))  # small areas
-    start, dest = uav_tasks(clear, grid, sub_rng(p.seed, 5), p.uavs, min_trip, p.uav_z_m, toml_path)
+    start, dest = draw_uav_tasks(clear, grid, sub_rng(p.seed, 5), p.uavs, min_trip, p.uav_z_m, toml_path)
     for pts in (start, dest):  # heights above the local ground
         iy = np.clip(((pts[:, 1] - grid.y0) / grid.res).astype(int), 0, grid.ny - 1)
         ix = np.clip(((pts[:, 0] - grid.x0) / grid.res).astype(int), 0, grid.nx - 1)

@@ -1,9 +1,9 @@
-"""Pedestrians by SUMO (the libsumo session and its demand) and the scenario builders.
+"""Pedestrians by SUMO: the libsumo session and its demand.
 
 Per tick the env calls :meth:`PedestrianSession.step` and reads the returned :class:`PDState`
-(padded ``xyz``/``mask``/``ids`` arrays in the local frame). Builders: :func:`cosim.traffic.city.build_city`,
-:func:`cosim.traffic.osm.build_osm`, :func:`cosim.traffic.osm.build_from_net`; the bundled maps are in
-:mod:`cosim.traffic.bundled`. libsumo is imported only when a session starts.
+(padded ``xyz``/``mask``/``ids`` arrays in the local frame). libsumo is imported only when a session
+starts. ``netfile`` reads SUMO networks (also for the builders in :mod:`cosim.scenarios`) and
+``sumo_tools`` finds and runs SUMO's binaries and tools.
 """
 
 from cosim.traffic.demand import HoldParams

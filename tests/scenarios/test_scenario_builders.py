@@ -13,12 +13,12 @@ import pytest
 
 from cosim.config import load_scenario
 from cosim.errors import DataError
+from cosim.scenarios.bundled import BUNDLED, MANIFEST, check_bundled, read_manifest, sumo_version
+from cosim.scenarios.city import CityParams, build_city
+from cosim.scenarios.osm import build_from_net, build_osm, building_height, parse_length_m
+from cosim.scenarios.scenario_files import ScenarioParams, subset_cells
 from cosim.traffic import PedestrianSession
-from cosim.traffic.bundled import BUNDLED, MANIFEST, check_bundled, read_manifest, sumo_version
-from cosim.traffic.city import CityParams, build_city
 from cosim.traffic.netfile import pedestrian_network
-from cosim.traffic.osm import build_from_net, build_osm, building_height, parse_length_m
-from cosim.traffic.scenario_files import ScenarioParams, subset_cells
 from cosim.traffic.sumo_tools import sumo_home
 from cosim.world.geo import GeoFrame
 from cosim.world.world import load_world, place_ground_devices
@@ -227,7 +227,7 @@ def test_bad_net_inputs(tmp_path: Path):
 
 
 def test_netconvert_failure_is_a_clear_error(tmp_path: Path, monkeypatch):
-    from cosim.traffic import osm as osm_mod
+    from cosim.scenarios import osm as osm_mod
 
     real = shared_file("osm/sydney_uts_ultimo_block.osm") if (REPO.parent / "shared").exists() else None
     src = tmp_path / "in.osm"

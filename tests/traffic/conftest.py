@@ -11,7 +11,7 @@ from cosim.traffic.sumo_tools import binary
 
 
 @pytest.fixture(autouse=True)
-def _libsumo_closed():
+def libsumo_closed():
     """libsumo holds one simulation per process: every test leaves it closed."""
     yield
     from cosim.traffic import session as sess
@@ -42,7 +42,7 @@ def grid_net(tmp_path_factory) -> Path:
 @pytest.fixture(scope="session")
 def small_city(tmp_path_factory) -> Path:
     """A 400 m procedural city, PDs held in [5, 15] (its scenario.toml)."""
-    from cosim.traffic.city import CityParams, build_city
+    from cosim.scenarios.city import CityParams, build_city
 
     p = CityParams(seed=11, size_m=400.0, block_m=(100.0, 100.0), sites=3, gd_count=20, pd_min=5, pd_max=15,
                    trips=60)
