@@ -252,7 +252,7 @@ def test_sb3_sac_through_supersuit(tiny):
 def test_max_surface_along_equals_the_numpy_form():
     """The compiled sweep under a move gives the numpy form's numbers (samples off the grid ignored)."""
     from cosim.envs.urban import _max_surface_along
-    from cosim.radio.synthetic import manhattan_dsm
+    from tests.reference.synthetic_city import manhattan_dsm
 
     dsm = manhattan_dsm(np.random.default_rng(1), size_m=300.0)
 
