@@ -23,9 +23,9 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from cosim.radio.los import los_reference  # noqa: E402
 from cosim.radio.model import RadioModel  # noqa: E402
-from cosim.radio.synthetic import manhattan_dsm, open_points, rooftop_sites  # noqa: E402
+from tests.reference.los import los_reference  # noqa: E402
+from tests.reference.synthetic_city import manhattan_dsm, open_points, rooftop_sites  # noqa: E402
 
 N_UAV, N_SITE, N_GD, N_PD = 4, 10, 50, 50
 AREA_M = 800.0

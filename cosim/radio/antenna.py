@@ -1,5 +1,9 @@
 """BS sector antennas: the TR 38.901 / TR 36.873 element pattern and a normalised planar array.
 
+:meth:`SectorAntennas.gain_and_distance` is the one evaluation (per tick, every UAV x antenna): the
+pattern from the local direction cosines in compiled kernels. The same model in angle form, as the
+standards write it, is the tests' reference (``tests/reference/antenna.py``).
+
 Angles in degrees. In a sector's local frame theta is the zenith angle (90 = horizon) and phi the
 azimuth from boresight, counter-clockwise seen from above, wrapped to [-180, 180). Boresight
 azimuths come in compass degrees (clockwise from north, as OpenCellID and ``[base_stations]``);
@@ -34,79 +38,6 @@ def wrap_deg(a: np.ndarray) -> np.ndarray:
     return (np.asarray(a, float) + 180.0) % 360.0 - 180.0
 
 
-def element_attenuation_db(theta_deg: np.ndarray, phi_deg: np.ndarray) -> np.ndarray:
-    """A(theta, phi) <= 0 dB, TR 38.901 Table 7.3-1 (local frame)."""
-    theta = np.asarray(theta_deg, float)
-    phi = wrap_deg(phi_deg)
-    a_v = -np.minimum(12.0 * ((theta - 90.0) / THETA_3DB_DEG) ** 2, SLA_V_DB)
-    a_h = -np.minimum(12.0 * (phi / PHI_3DB_DEG) ** 2, A_MAX_DB)
-    return -np.minimum(-(a_v + a_h), A_MAX_DB)
-
-
-def element_gain_dbi(theta_deg: np.ndarray, phi_deg: np.ndarray) -> np.ndarray:
-    """Element gain G_E,max + A(theta, phi) in dBi (8 dBi at boresight, -22 dBi floor)."""
-    return ELEMENT_GAIN_DBI + element_attenuation_db(theta_deg, phi_deg)
-
-
-def global_to_local(theta_deg: np.ndarray, phi_deg: np.ndarray, bearing_deg: np.ndarray,
-                    downtilt_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """TR 38.901 eq. 7.1-7/7.1-8 with gamma = 0: global (theta, phi) to the local frame.
-
-    ``phi_deg`` and ``bearing_deg`` (alpha) are mathematical azimuths (counter-clockwise from x);
-    ``downtilt_deg`` (beta) > 0 points the boresight below the horizon.
-    """
-    th = np.radians(theta_deg)
-    dp = np.radians(np.asarray(phi_deg, float) - bearing_deg)
-    b = np.radians(downtilt_deg)
-    ct = np.clip(np.cos(b) * np.cos(th) + np.sin(b) * np.cos(dp) * np.sin(th), -1.0, 1.0)
-    re = np.cos(b) * np.sin(th) * np.cos(dp) - np.sin(b) * np.cos(th)
-    im = np.sin(dp) * np.sin(th)
-    return np.degrees(np.arccos(ct)), np.degrees(np.arctan2(im, re))
-
-
-def _dirichlet_sq(psi: np.ndarray, n: int) -> np.ndarray:
-    """|sum_{k<n} exp(j k psi)|^2 = (sin(n psi/2) / sin(psi/2))^2, n^2 at psi = 0 (mod 2 pi)."""
-    half = 0.5 * np.asarray(psi, float)
-    s = np.sin(half)
-    small = np.abs(s) < 1e-9
-    num = np.sin(n * half)
-    out = np.where(small, float(n * n), (num / np.where(small, 1.0, s)) ** 2)
-    return out
-
-
-def _dirichlet_fast(half_psi: np.ndarray, n: int) -> np.ndarray:
-    """(sin(n h) / sin(h))^2 for h = psi / 2, n^2 at h = 0 (mod pi)."""
-    s = np.sin(half_psi)
-    small = np.abs(s) < 1e-9
-    r = np.sin(n * half_psi) / np.where(small, 1.0, s)
-    r = np.where(small, float(n), r)
-    return r * r
-
-
-def upa_array_factor(theta_deg: np.ndarray, phi_deg: np.ndarray, rows: int = 8, cols: int = 8,
-                     d_v: float = 0.5, d_h: float = 0.5, etilt_deg: float | None = None) -> np.ndarray:
-    """Normalised power array factor |w^H a|^2 of an M x N panel (local angles), in [0, M N].
-
-    Element (m, n) has phase 2 pi (n d_h sin(theta) sin(phi) + m d_v cos(theta)) (spacings in
-    wavelengths, TR 38.901 eq. 7.3-3); the weights are unit-norm, steered to (etilt, 0) when
-    ``etilt_deg`` is set and uniform (broadside, theta = 90) otherwise.
-    """
-    th = np.radians(theta_deg)
-    ph = np.radians(phi_deg)
-    cos_s = 0.0 if etilt_deg is None else np.cos(np.radians(etilt_deg))
-    psi_v = 2.0 * np.pi * d_v * (np.cos(th) - cos_s)
-    psi_h = 2.0 * np.pi * d_h * np.sin(th) * np.sin(ph)
-    return _dirichlet_sq(psi_v, rows) * _dirichlet_sq(psi_h, cols) / (rows * cols)
-
-
-def array_gain_db(theta_deg: np.ndarray, phi_deg: np.ndarray, rows: int = 8, cols: int = 8,
-                  d_v: float = 0.5, d_h: float = 0.5, etilt_deg: float | None = None,
-                  floor_db: float = -200.0) -> np.ndarray:
-    """10 log10 of :func:`upa_array_factor`, floored at ``floor_db`` in the nulls."""
-    af = upa_array_factor(theta_deg, phi_deg, rows, cols, d_v, d_h, etilt_deg)
-    return np.maximum(10.0 * np.log10(np.maximum(af, 1e-300)), floor_db)
-
-
 def compass_to_math_deg(azimuth_deg: np.ndarray) -> np.ndarray:
     """Compass azimuth (clockwise from north) to mathematical azimuth (counter-clockwise from east)."""
     return wrap_deg(90.0 - np.asarray(azimuth_deg, float))
@@ -137,7 +68,7 @@ class PanelSpec:
 
 
 class SectorAntennas:
-    """Static sector antennas; :meth:`gain_dbi` gives the gain towards points, (n_pt, n_ant).
+    """Static sector antennas; :meth:`gain_and_distance` gives gain and distance to points, (n_pt, n_ant).
 
     ``azimuth_deg`` is the compass boresight per antenna, ``downtilt_deg`` the mechanical tilt
     (scalar or per antenna). The 38.901 frame rotation is done once as a rotation matrix per antenna,
@@ -162,43 +93,21 @@ class SectorAntennas:
         ex = np.cos(b)[:, None] * h - np.sin(b)[:, None] * np.array([0.0, 0.0, 1.0])
         ey = np.stack([-np.sin(a), np.cos(a), np.zeros(n)], axis=-1)
         ez = np.cross(ex, ey)
-        self._rot = np.stack([ex, ey, ez], axis=1)  # (n_ant, 3, 3): rows are local axes
+        #: (n_ant, 3, 3) the local axes x' (boresight), y' (its left), z' in world coordinates, one per row
+        self.axes = np.stack([ex, ey, ez], axis=1)
 
     def __len__(self) -> int:
         return len(self.xyz_m)
 
-    def local_angles(self, points_m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(theta', phi', d3d) from every antenna to every point, each (n_pt, n_ant)."""
-        p = np.asarray(points_m, float).reshape(-1, 3)
-        v = p[:, None, :] - self.xyz_m[None, :, :]  # (n_pt, n_ant, 3)
-        loc = np.einsum("akj,paj->pak", self._rot, v)
-        d = np.sqrt(np.einsum("pak,pak->pa", loc, loc))
-        dz = np.divide(loc[..., 2], d, out=np.ones_like(d), where=d > 0)
-        theta = np.degrees(np.arccos(np.clip(dz, -1.0, 1.0)))
-        phi = np.degrees(np.arctan2(loc[..., 1], loc[..., 0]))
-        return theta, phi, d
-
-    def gain_from_local(self, theta: np.ndarray, phi: np.ndarray) -> np.ndarray:
-        """G_E,max + A + 10 log10 AF in dBi for local angles."""
-        p = self.panel
-        return element_gain_dbi(theta, phi) + array_gain_db(theta, phi, p.rows, p.cols, p.d_v, p.d_h,
-                                                            p.etilt_deg)
-
-    def gain_dbi(self, points_m: np.ndarray) -> np.ndarray:
-        """Gain (dBi) of every antenna towards every point, (n_pt, n_ant)."""
-        theta, phi, _ = self.local_angles(points_m)
-        return self.gain_from_local(theta, phi)
-
     def gain_and_distance(self, points_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(gain dBi, d3d m), each (n_pt, n_ant): the same numbers as :meth:`gain_dbi`, computed from
-        the local direction cosines (sin(theta) sin(phi) = y', cos(theta) = z') with fewer trig calls.
+        """(gain dBi, d3d m), each (n_pt, n_ant): G_E,max + A(theta', phi') + 10 log10 AF from the local
+        direction cosines (sin(theta') sin(phi') = y', cos(theta') = z'); -200 dB floor in the nulls.
 
-        The arithmetic runs in compiled kernels, the trig and log in numpy ufuncs (so the numbers are
-        those of :meth:`gain_and_distance_numpy`, bit for bit)."""
+        The arithmetic runs in compiled kernels, the trig and log in numpy ufuncs."""
         p = np.ascontiguousarray(points_m, float).reshape(-1, 3)
         pn = self.panel
         cos_s = 0.0 if pn.etilt_deg is None else float(np.cos(np.radians(pn.etilt_deg)))
-        d, zc, x, y, z = _panel_directions(self._rot, self.xyz_m, p)
+        d, zc, x, y, z = _panel_directions(self.axes, self.xyz_m, p)
         theta = np.arccos(zc)
         phi = np.arctan2(y, x)
         att, half = _attenuation_and_phases(theta, phi, z, y, np.pi * pn.d_v, cos_s, np.pi * pn.d_h,
@@ -208,27 +117,8 @@ class SectorAntennas:
         np.log10(af, out=af)
         return _gain_db(att, af), d
 
-    def gain_and_distance_numpy(self, points_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`gain_and_distance` in plain numpy (the reference for its tests)."""
-        p = np.asarray(points_m, float).reshape(-1, 3)
-        v = p[:, None, :] - self.xyz_m[None, :, :]
-        loc = np.einsum("akj,paj->kpa", self._rot, v)  # (3, n_pt, n_ant)
-        d = np.sqrt(loc[0] * loc[0] + loc[1] * loc[1] + loc[2] * loc[2])
-        inv = 1.0 / np.maximum(d, 1e-12)
-        x, y, z = loc[0] * inv, loc[1] * inv, loc[2] * inv
-        z = np.where(d > 0, z, 1.0)
-        theta = np.arccos(np.minimum(np.maximum(z, -1.0), 1.0)) * (180.0 / np.pi) - 90.0
-        phi = np.arctan2(y, x) * (180.0 / np.pi)
-        c = 12.0 / THETA_3DB_DEG**2
-        att = np.minimum(np.minimum(c * theta * theta, SLA_V_DB) + np.minimum(c * phi * phi, A_MAX_DB), A_MAX_DB)
-        pn = self.panel
-        cos_s = 0.0 if pn.etilt_deg is None else np.cos(np.radians(pn.etilt_deg))
-        af = _dirichlet_fast(np.pi * pn.d_v * (z - cos_s), pn.rows) * _dirichlet_fast(np.pi * pn.d_h * y, pn.cols)
-        af *= 1.0 / (pn.rows * pn.cols)
-        return ELEMENT_GAIN_DBI - att + np.maximum(10.0 * np.log10(np.maximum(af, 1e-300)), -200.0), d
 
-
-# -- compiled arithmetic of SectorAntennas.gain_and_distance (the numpy steps, in the same order) -----------
+# -- compiled arithmetic of SectorAntennas.gain_and_distance ----------------------------------------------------
 
 @numba.njit(cache=True)
 def _panel_directions(rot: np.ndarray, xyz: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, ...]:

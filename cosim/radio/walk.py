@@ -1,10 +1,10 @@
-"""Compiled per-link DSM line of sight: the :class:`~cosim.radio.los.SegmentMarcher` walk, one link at a time.
+"""Compiled per-link DSM line of sight: an exact cell traversal, one link at a time.
 
-Same rule and same cell test as :class:`~cosim.radio.los.SegmentMarcher` (the numpy reference in the
-tests): a segment is walked along its major axis one column at a time; in a column it crosses one or
-two cells, each tested against the lowest line height over its own part of the run; the two endpoint
-cells are not tested, cells off the grid are open, only the part below the DSM's highest surface is
-walked. Compiled with numba because a per-link walk that stops at the first blocking cell (most
+Same rule and same cell test as the vectorised numpy ``SegmentMarcher`` the tests hold it to
+(``tests/reference/los.py``): a segment is walked along its major axis one column at a time; in a
+column it crosses one or two cells, each tested against the lowest line height over its own part of
+the run; the two endpoint cells are not tested, cells off the grid are open, only the part below the
+DSM's highest surface is walked. Compiled with numba because a per-link walk that stops at the first blocking cell (most
 NLoS links stop within a few columns) does far less work than the vectorised ragged gather, and
 without numpy's per-call overhead on arrays of a few hundred elements.
 
@@ -199,7 +199,7 @@ def _walk_pairs(flat: np.ndarray, st: float, nx: float, ny: float, size: float, 
 class CellWalker:
     """Compiled exact cell traversal of segments over a DSM, one link at a time with early exit.
 
-    Same answers as :class:`~cosim.radio.los.SegmentMarcher` (up to float rounding at exact touches);
+    Same answers as the numpy reference ``SegmentMarcher`` (up to float rounding at exact touches);
     a ``witness`` (the previous tick's blocking fraction, NaN when it was LoS) only saves time.
     """
 
@@ -210,7 +210,7 @@ class CellWalker:
         pad = np.full((side, side), -np.inf, np.float32)
         pad[1:ny + 1, 1:nx + 1] = dsm.surface_m
         # the x-major frame pad[q=iy, p=ix], then the y-major frame pad.T[q=ix, p=iy]; square with a -inf
-        # border, so the row stride is one number and cells off the grid are open (as SegmentMarcher)
+        # border, so the row stride is one number and cells off the grid are open
         self.flat = np.concatenate([pad.ravel(), np.ascontiguousarray(pad.T).ravel()])
         hmax = float(dsm.surface_m.max()) if dsm.surface_m.size else -np.inf
         # highest surface per tile x tile block, [frame, tile row q, tile column p] in both frames

@@ -1,5 +1,7 @@
 """BS antenna: TR 38.901 element pattern, normalised UPA, tilt, against the reference test vectors
-(../shared/reference/radio-and-energy.md section 2)."""
+(../shared/reference/radio-and-energy.md section 2). The pattern in angle form (tests/reference/antenna.py) is
+checked on the standard's values; the product's compiled ``gain_and_distance`` on the integrated vectors and
+against the angle form on random geometry."""
 
 from __future__ import annotations
 
@@ -8,16 +10,17 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from cosim.radio.antenna import (
-    PanelSpec,
-    SectorAntennas,
-    array_gain_db,
-    element_gain_dbi,
-    global_to_local,
-    upa_array_factor,
-)
+from cosim.radio.antenna import PanelSpec, SectorAntennas
 from cosim.radio.links import noise_dbm
 from cosim.radio.pathloss import pathloss_db
+from tests.reference.antenna import (
+    array_gain_db,
+    element_gain_dbi,
+    gain_dbi,
+    global_to_local,
+    local_angles,
+    upa_array_factor,
+)
 
 # (theta, phi) -> dBi, tolerance 1e-4 dB
 ELEMENT = [((90, 0), 8.0), ((90, 32.5), 5.0), ((90, 65), -4.0), ((90, 90), -15.0059), ((90, 120), -22.0),
@@ -74,7 +77,8 @@ def test_paper_unnormalised_form_double_counts():
 def test_boresight_total_gain_and_ns3_panels():
     assert PanelSpec().max_gain_dbi == pytest.approx(26.0618, abs=1e-4)
     ant = SectorAntennas(np.zeros((1, 3)), [90.0])  # boresight east
-    assert ant.gain_dbi(np.array([[100.0, 0.0, 0.0]]))[0, 0] == pytest.approx(26.0618, abs=1e-4)
+    g, d = ant.gain_and_distance(np.array([[100.0, 0.0, 0.0]]))
+    assert g[0, 0] == pytest.approx(26.0618, abs=1e-4) and d[0, 0] == pytest.approx(100.0)
     # ns-3 test-uniform-planar-array.cc: 18.0 dB for 10x1 and 28.0 dB for 10x10 (element 8 dBi included)
     assert 8 + array_gain_db(90, 0, 10, 1) == pytest.approx(18.0, abs=1e-9)
     assert 8 + array_gain_db(90, 0, 10, 10) == pytest.approx(28.0, abs=1e-9)
@@ -83,7 +87,7 @@ def test_boresight_total_gain_and_ns3_panels():
 def test_compass_boresight():
     ant = SectorAntennas(np.zeros((4, 3)), [0.0, 90.0, 180.0, 270.0])
     pts = np.array([[0, 100, 0], [100, 0, 0], [0, -100, 0], [-100, 0, 0.0]])  # N, E, S, W
-    g = ant.gain_dbi(pts)
+    g, _ = ant.gain_and_distance(pts)
     assert np.all(np.argmax(g, axis=1) == np.arange(4))
 
 
@@ -94,7 +98,7 @@ def test_rotation_matches_38901_formula(theta, phi, bearing, tilt):
     ant = SectorAntennas(np.zeros((1, 3)), [90.0 - bearing], tilt)
     th, ph = np.radians(theta), np.radians(phi)
     p = np.array([[np.sin(th) * np.cos(ph), np.sin(th) * np.sin(ph), np.cos(th)]]) * 50.0
-    t1, p1, _ = ant.local_angles(p)
+    t1, p1, _ = local_angles(ant, p)
     t2, p2 = global_to_local(theta, phi, bearing, tilt)
     assert t1[0, 0] == pytest.approx(float(t2), abs=1e-6)
     if 1e-3 < t2 < 180 - 1e-3:
@@ -107,7 +111,7 @@ def test_rotation_matches_38901_formula(theta, phi, bearing, tilt):
 def test_gain_never_exceeds_maximum(x, y, z, az, tilt, etilt, rows, cols):
     spec = PanelSpec(rows, cols, etilt_deg=etilt)
     ant = SectorAntennas(np.zeros((1, 3)), [az], tilt, spec)
-    g = ant.gain_dbi(np.array([[x, y, z]]))[0, 0]
+    g = ant.gain_and_distance(np.array([[x, y, z]]))[0][0, 0]
     assert g <= spec.max_gain_dbi + 1e-9
     assert np.isfinite(g)
 
@@ -124,7 +128,7 @@ UAV = np.array([[200.0, 100.0, 60.0]])
     (0.0, None, 18.6975, 44.634), (12.0, None, 11.1787, 31.425), (0.0, 102.0, 12.1961, 44.616)])
 def test_integrated_one_site(tilt, etilt, gain, sinr):
     ant = SectorAntennas(SITE, COMPASS, tilt, PanelSpec(etilt_deg=etilt))
-    theta, phi, d3 = SectorAntennas(SITE, COMPASS).local_angles(UAV)
+    theta, phi, d3 = local_angles(SectorAntennas(SITE, COMPASS), UAV)
     assert d3[0, 0] == pytest.approx(226.329, abs=1e-3)
     assert theta[0, 0] == pytest.approx(81.104, abs=1e-3)
     assert phi[0, 0] + 30.0 == pytest.approx(26.565, abs=1e-3)  # azimuth from x, seen from sector 30 deg
@@ -132,7 +136,10 @@ def test_integrated_one_site(tilt, etilt, gain, sinr):
     assert pl[0, 0] == pytest.approx(85.825, abs=1e-3)
     n = noise_dbm(10e6, 9.0)
     assert n == pytest.approx(-94.975, abs=1e-3)
-    g = ant.gain_dbi(UAV)[0]
+    g, d = ant.gain_and_distance(UAV)
+    g, d = g[0], d[0]
+    assert d[0] == pytest.approx(226.329, abs=1e-3)
+    np.testing.assert_allclose(g, gain_dbi(ant, UAV)[0], atol=1e-9)
     rx = 46.0 + g - pl[0]
     assert g[0] == pytest.approx(gain, abs=1e-3)
     assert np.argmax(rx) == 0
@@ -143,9 +150,9 @@ def test_integrated_one_site(tilt, etilt, gain, sinr):
         assert rx[0] == pytest.approx(-21.127, abs=1e-3)
 
 
-def test_compiled_gain_and_distance_equals_numpy():
-    """The compiled gain_and_distance gives gain_and_distance_numpy's numbers bit for bit (including points at
-    an antenna and straight above it), and gain_dbi's to rounding."""
+def test_gain_and_distance_equals_the_angle_form():
+    """The compiled gain_and_distance (direction cosines) gives the angle form's gain to rounding and the 3-D
+    distance; a point at an antenna or straight above it gets a finite gain."""
     rng = np.random.default_rng(8)
     for t in range(300):
         n_ant, n_pt = int(rng.integers(1, 40)), int(rng.integers(1, 9))
@@ -158,7 +165,8 @@ def test_compiled_gain_and_distance_equals_numpy():
         if t % 7 == 0:
             p[-1, :2] = ant.xyz_m[-1, :2]
         g, d = ant.gain_and_distance(p)
-        g_np, d_np = ant.gain_and_distance_numpy(p)
-        assert np.array_equal(g, g_np) and np.array_equal(d, d_np)
+        assert np.all(np.isfinite(g)) and np.all(g <= panel.max_gain_dbi + 1e-9)
+        np.testing.assert_allclose(d, np.linalg.norm(p[:, None, :] - ant.xyz_m[None], axis=-1), rtol=1e-12,
+                                   atol=1e-9)
         far = d > 1e-6
-        np.testing.assert_allclose(g[far], ant.gain_dbi(p)[far], atol=1e-9)
+        np.testing.assert_allclose(g[far], gain_dbi(ant, p)[far], atol=1e-9)

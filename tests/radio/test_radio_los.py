@@ -8,9 +8,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from cosim.radio.los import SegmentMarcher, SlopeMap, los_reference
-from cosim.radio.synthetic import manhattan_dsm, open_points, rooftop_sites
+from cosim.radio.los import SlopeMap
 from cosim.world.dsm import DSM
+from tests.reference.los import SegmentMarcher, los_reference, slope_los
+from tests.reference.synthetic_city import manhattan_dsm, open_points, rooftop_sites
 
 MAX_MISMATCH = 0.01  # the issue's budget: at most 1 % of links disagree with the reference
 
@@ -102,17 +103,12 @@ def test_slope_maps_agree_with_reference(city):
     ref = los_reference(city, a, b).reshape(len(uav), len(ends))
     assert 0.02 < ref.mean() < 0.98
     assert np.mean(fast != ref) <= MAX_MISMATCH
-    half = SlopeMap(city, ends, dtype=np.float16)
-    assert half.slopes.nbytes == sm.slopes.nbytes // 2
-    assert np.mean(half.los(uav)[0] != ref) <= MAX_MISMATCH
     assert np.mean(SlopeMap(city, ends, assign="max").los(uav)[0] != ref) <= MAX_MISMATCH
     # a sub-region map gives the same answers inside it and says which points are off it
     sub = SlopeMap(city, ends, region_m=(50.0, 60.0, 250.0, 240.0))
     got, ins = sub.los(uav)
     assert np.array_equal(ins, (uav[:, 0] >= 50) & (uav[:, 0] < 250) & (uav[:, 1] >= 60) & (uav[:, 1] < 240))
     assert np.mean(got[ins] != ref[ins]) <= MAX_MISMATCH
-
-
 
 
 def test_map_lookup_monotone_in_height(city):
@@ -150,7 +146,7 @@ def test_slope_map_save_load(city, tmp_path, wall):
 
 
 def test_slope_map_kernel_equals_numpy(city):
-    """The compiled float32 lookup gives the numpy form's answers (with and without given distances)."""
+    """The compiled lookup gives the numpy form's answers (with and without given distances)."""
     rng = np.random.default_rng(6)
     ends = np.concatenate([open_points(rng, city, 4, 1.0), rooftop_sites(rng, city, 3, margin_m=20.0)])
     for region in (None, (50.0, 60.0, 250.0, 240.0)):
@@ -158,7 +154,7 @@ def test_slope_map_kernel_equals_numpy(city):
         uav = _uavs(rng, 3000)
         uav[:20, 0] = 50.0  # on the block's edges
         uav[20:40, 1] = 240.0
-        ref, ref_in = sm._los_numpy(uav)
+        ref, ref_in = slope_los(sm, uav)
         got, got_in = sm.los(uav)
         assert np.array_equal(got, ref) and np.array_equal(got_in, ref_in)
         d = np.hypot(uav[:, None, 0] - ends[None, :, 0], uav[:, None, 1] - ends[None, :, 1])

@@ -6,11 +6,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cosim.radio.los import los_reference
 from cosim.radio.model import RadioModel
 from cosim.radio.params import RadioParams
-from cosim.radio.synthetic import manhattan_dsm, open_points, rooftop_sites
 from cosim.world.dsm import DSM
+from tests.reference.los import los_reference
+from tests.reference.synthetic_city import manhattan_dsm, open_points, rooftop_sites
 
 
 def flat_dsm() -> DSM:

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cosim.radio.los import SegmentMarcher, los_reference
-from cosim.radio.synthetic import manhattan_dsm, open_points
 from cosim.radio.walk import CellWalker
 from cosim.world.dsm import DSM
+from tests.reference.los import SegmentMarcher, los_reference
+from tests.reference.synthetic_city import manhattan_dsm, open_points
 
 
 @pytest.fixture(scope="module")
