@@ -16,7 +16,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numba
 import numpy as np
 
 
@@ -52,58 +51,19 @@ def _table(services: tuple[ServiceType, ...]) -> np.ndarray:
                      a, np.array([s.weight for s in services]), 1.0 / (1.0 + np.exp(a))])
 
 
+_NEG_LN2 = -np.log(2.0)
+
+
 def utility(capacity_bps: np.ndarray, service: np.ndarray,
             services: tuple[ServiceType, ...] = DEFAULT_SERVICES, table: np.ndarray | None = None) -> np.ndarray:
     """QoS utility of each link's capacity for its service type index, weighted, in [0, weight]."""
-    tab = _table(services) if table is None else table
-    cap = np.asarray(capacity_bps, float)
-    svc = np.broadcast_to(np.asarray(service, np.int64), cap.shape)
-    cap_f = np.ascontiguousarray(cap).reshape(-1)
-    svc_f = np.ascontiguousarray(svc).reshape(-1)
-    # arithmetic compiled, the exponentials in numpy ufuncs (the numbers of utility_numpy)
-    e = _utility_exponents(cap_f, svc_f, tab)
-    np.expm1(e[0], out=e[0])
-    np.exp(e[1], out=e[1])
-    u = _utility_from(cap_f, svc_f, tab, e).reshape(cap.shape)
-    return u if u.ndim else u[()]
-
-
-def utility_numpy(capacity_bps: np.ndarray, service: np.ndarray,
-                  services: tuple[ServiceType, ...] = DEFAULT_SERVICES, table: np.ndarray | None = None) -> np.ndarray:
-    """:func:`utility` in plain numpy (the reference for its tests)."""
     tab = _table(services) if table is None else table
     inv_rate, el, a, w, s0 = tab[:, np.asarray(service, np.int64)]
     x = np.maximum(np.asarray(capacity_bps, float), 0.0) * inv_rate
     u_el = -np.expm1(_NEG_LN2 * x)
     u_in = (1.0 / (1.0 + np.exp(-a * (x - 1.0))) - s0) / (1.0 - s0)
-    return w * np.where(el > 0, u_el, u_in)
-
-
-_NEG_LN2 = -np.log(2.0)
-
-
-@numba.njit(cache=True)
-def _utility_exponents(cap: np.ndarray, svc: np.ndarray, tab: np.ndarray) -> np.ndarray:
-    """(2, n): -ln2 x and -a (x - 1), x = max(C, 0) / r (the exponents of the elastic and inelastic utilities)."""
-    e = np.empty((2, cap.shape[0]))
-    for i in range(cap.shape[0]):
-        t = svc[i]
-        x = max(cap[i], 0.0) * tab[0, t] if cap[i] == cap[i] else cap[i]  # np.maximum keeps NaN
-        e[0, i] = _NEG_LN2 * x
-        e[1, i] = -tab[2, t] * (x - 1.0)
-    return e
-
-
-@numba.njit(cache=True)
-def _utility_from(cap: np.ndarray, svc: np.ndarray, tab: np.ndarray, e: np.ndarray) -> np.ndarray:
-    """w u(C) from expm1 / exp of :func:`_utility_exponents` (elastic: -expm1; inelastic: rescaled logistic)."""
-    out = np.empty(cap.shape[0])
-    for i in range(cap.shape[0]):
-        t = svc[i]
-        s0 = tab[4, t]
-        u = -e[0, i] if tab[1, t] > 0 else (1.0 / (1.0 + e[1, i]) - s0) / (1.0 - s0)
-        out[i] = tab[3, t] * u
-    return out
+    u = w * np.where(el > 0, u_el, u_in)
+    return u if u.ndim else u[()]
 
 
 class ServiceProcess:

@@ -44,17 +44,23 @@ def test_service_process_seeded_and_stationary():
         ServiceProcess(3, np.random.default_rng(0), probs=(0.5, 0.5))
 
 
-def test_compiled_utility_equals_numpy():
-    """utility (compiled arithmetic, numpy exponentials) gives utility_numpy's numbers bit for bit."""
-    from cosim.radio.qos import utility_numpy
-
+def test_utility_formulas_on_arrays():
+    """Elastic w (1 - 2^(-C/r)), inelastic w (sigma(a (C/r - 1)) - sigma(-a)) / (1 - sigma(-a)), per link; negative
+    capacities count as 0, NaN stays NaN."""
     rng = np.random.default_rng(0)
-    for t in range(600):
-        shape = [(4, 4), (7,), (2, 3, 5), ()][t % 4]
-        cap = rng.choice([0, 1e5, 1e6, 2e6, 5e6, 2e7, 1e8]) * rng.random(shape) * 3
-        if t % 5 == 0 and np.ndim(cap):
-            cap.flat[0] = -5.0
-        if t % 9 == 0 and np.ndim(cap):
-            cap.flat[-1] = np.nan
-        svc = rng.integers(0, len(DEFAULT_SERVICES), shape)
-        assert np.array_equal(utility(cap, svc), utility_numpy(cap, svc), equal_nan=True)
+    cap = rng.uniform(0, 3e7, (4, 5))
+    cap[0, 0], cap[0, 1] = -5.0, np.nan
+    svc = rng.integers(0, len(DEFAULT_SERVICES), (4, 5))
+    want = np.empty(cap.shape)
+    for i, c in np.ndenumerate(cap):
+        s = DEFAULT_SERVICES[svc[i]]
+        x = max(c, 0.0) / s.rate_bps if c == c else c
+        if s.elastic:
+            want[i] = s.weight * (1.0 - 2.0 ** -x)
+        else:
+            sig = 1.0 / (1.0 + np.exp(-s.steepness * (x - 1.0)))
+            s0 = 1.0 / (1.0 + np.exp(s.steepness))
+            want[i] = s.weight * (sig - s0) / (1.0 - s0)
+    got = utility(cap, svc)
+    assert got.shape == cap.shape and got[0, 0] == 0.0 and np.isnan(got[0, 1])
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-15)
