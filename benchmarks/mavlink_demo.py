@@ -1,11 +1,12 @@
 """A stand-alone fleet on trivial kinematics, for trying ground stations and APIs against cosim's vehicles.
 
-    python -m cosim.mavlink.demo --uavs 3 --duration 120
-    python -m cosim.mavlink.demo --endpoint gcs=udpin:127.0.0.1:14560 --policy circle
+    python benchmarks/mavlink_demo.py --uavs 3 --duration 120
+    python benchmarks/mavlink_demo.py --endpoint gcs=udpin:127.0.0.1:14560 --policy circle
 
 Kinematics: position += commanded velocity * dt (no dynamics), clamped at the ground (z = 0);
 the battery drains 0.1 %/s while armed. With ``--policy circle`` a PolicyLink flies every UAV on
-a circle until an outside client takes it over.
+a circle until an outside client takes it over. ``KinematicSim`` also drives the fleet of the
+ground-station tests (tests/mavlink/test_mavlink_gcs.py).
 """
 
 from __future__ import annotations
@@ -23,10 +24,8 @@ from collections.abc import Callable
 import numpy as np
 
 from cosim.errors import CosimError
-from cosim.mavlink.fleet import Fleet, FleetCommands
-from cosim.mavlink.policy import PolicyLink
-from cosim.mavlink.signing import Signing
-from cosim.mavlink.transport import DEFAULT_ENDPOINTS, UdpTransport
+from cosim.mavlink import DEFAULT_ENDPOINTS, Fleet, FleetCommands, PolicyLink, Signing
+from cosim.mavlink.transport import UdpTransport
 from cosim.world.geo import GeoFrame
 
 PolicyFn = Callable[[float, np.ndarray], np.ndarray]
@@ -114,7 +113,7 @@ class KinematicSim:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m cosim.mavlink.demo", description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(prog="python benchmarks/mavlink_demo.py", description=__doc__.split("\n")[0])
     ap.add_argument("--uavs", type=int, default=3)
     ap.add_argument("--lat", type=float, default=40.4168)
     ap.add_argument("--lon", type=float, default=-3.7038)

@@ -6,11 +6,12 @@ docs/MAVLINK.md.
 """
 
 from cosim.mavlink.fleet import Fleet, FleetCommands, Frame
-from cosim.mavlink.policy import POLICY_COMPID, POLICY_SYSID, PolicyLink, power_split_payloads
+from cosim.mavlink.policy import POLICY_COMPID, POLICY_SYSID, PolicyLink
 from cosim.mavlink.px4 import DEFAULT_RATES_HZ, Mode
 from cosim.mavlink.signing import Signing
 from cosim.mavlink.transport import DEFAULT_ENDPOINTS, Endpoint, LinkStats
 from cosim.mavlink.vehicle import Control, Source, Vehicle
+from cosim.mavlink.wire import power_split_payloads
 
 __all__ = [
     "DEFAULT_ENDPOINTS", "DEFAULT_RATES_HZ", "POLICY_COMPID", "POLICY_SYSID", "Control", "Endpoint", "Fleet",

@@ -14,12 +14,10 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, fields
 
-import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from cosim.errors import CosimError
 from cosim.mavlink.signing import Signing, signing_timestamp_now
-from cosim.mavlink.wire import FastDecoder, decode_lean_rows
 
 Address = tuple[str, int]
 
@@ -69,19 +67,10 @@ class Parser:
     def __init__(self, signing: Signing | None = None):
         self._mav = mavlink2.MAVLink(None, 0, 0)
         self._mav.robust_parsing = True
-        self._fast = FastDecoder()  # the setpoints and power splits sent every tick; the rest goes to pymavlink
         self._signing = signing
         self._key = bytes(signing.key) if signing is not None else b""
         self._allowed = signing.allowed_ids if signing is not None else frozenset()
         self._streams: dict[tuple[int, int, int], int] = {}
-
-    def lean_batch(self, data: bytes, n_power: int) -> tuple[np.ndarray, np.ndarray] | None:
-        """``wire.decode_lean_rows`` of ``data`` (at most MAX_FRAMES_PER_DATAGRAM frames) when this link is
-        unsigned; None for anything else, which goes through :meth:`parse`."""
-        if self._signing is not None:
-            return None
-        batch = decode_lean_rows(data, n_power)
-        return batch if batch is not None and len(batch[0]) <= MAX_FRAMES_PER_DATAGRAM else None
 
     def _reset(self) -> None:
         m = self._mav
@@ -91,29 +80,10 @@ class Parser:
         m.have_prefix_error = False
 
     def parse(self, data: bytes, stats: LinkStats) -> list[mavlink2.MAVLink_message]:
-        """The good messages in one datagram; everything else is counted in ``stats`` and dropped."""
+        """The good messages in one datagram (at most MAX_FRAMES_PER_DATAGRAM); everything else is counted in
+        ``stats`` and dropped."""
         m = self._mav
         out: list[mavlink2.MAVLink_message] = []
-        n = len(data)
-        if n >= 8 and data[0] in (mavlink2.PROTOCOL_MARKER_V2, mavlink2.PROTOCOL_MARKER_V1):
-            # fast path: a datagram that is exactly one frame (what the policy link and most clients send)
-            v2 = data[0] == mavlink2.PROTOCOL_MARKER_V2
-            flen = (12 + data[1] + (mavlink2.MAVLINK_SIGNATURE_BLOCK_LEN if data[2] & 1 else 0)) if v2 else 8 + data[1]
-            if flen == n:
-                try:
-                    if v2 and data[2] & ~mavlink2.MAVLINK_IFLAG_SIGNED:
-                        stats.malformed += 1
-                        return out
-                    msg = self._fast.decode(data) if v2 else None
-                    if msg is None:
-                        msg = m.decode(bytearray(data))
-                except mavlink2.MAVError as exc:
-                    msg = mavlink2.MAVLink_bad_data(bytearray(data), exc.message)
-                except Exception:  # noqa: BLE001 - hostile input; drop the datagram
-                    stats.malformed += 1
-                    return out
-                self._classify(msg, stats, out)
-                return out
         self._reset()
         try:
             msg = m.parse_char(data)
@@ -244,27 +214,34 @@ DEFAULT_ENDPOINTS = ("gcs=udpout:127.0.0.1:14550", "api=udpout:127.0.0.1:14540")
 
 
 class InProcTransport:
-    """A pair of in-process queues: one "datagram" per frame, never lost, never reordered."""
+    """A pair of in-process queues of datagrams, never lost, never reordered: the fleet's side (``recv``,
+    ``send``) and its one client's side (``client_send``, ``client_recv``)."""
 
     kind = "inproc"
 
     def __init__(self, name: str = "policy"):
         self.name = name
-        self.to_fleet: deque[bytes] = deque()
-        self.to_client: deque[bytes] = deque()
+        self._to_fleet: deque[bytes] = deque()
+        self._to_client: deque[bytes] = deque()
         self.stats = LinkStats()
         self.parser = Parser(None)
 
     def recv(self) -> list[tuple[bytes, Address | None]]:
-        out: list[tuple[bytes, Address | None]] = []
-        q = self.to_fleet
-        while q and len(out) < MAX_DATAGRAMS_PER_POLL * 8:
-            out.append((q.popleft(), None))
+        out = [(d, None) for d in self._to_fleet]
+        self._to_fleet.clear()
         return out
 
     def send(self, data: bytes, addr: Address | None = None) -> None:
-        self.to_client.append(data)
+        self._to_client.append(data)
         self.stats.tx_frames += 1
+
+    def client_send(self, data: bytes) -> None:
+        self._to_fleet.append(data)
+
+    def client_recv(self) -> list[bytes]:
+        out = list(self._to_client)
+        self._to_client.clear()
+        return out
 
     def destinations(self, now: float) -> list[Address | None]:
         return [None]  # its default rates are all zero: telemetry only when SET_MESSAGE_INTERVAL asks

@@ -251,7 +251,7 @@ def test_signing_accepts_the_key_and_refuses_replays(signed) -> None:
         replies = ok.exchange()
         acks = [m for m in replies if m.get_type() == "COMMAND_ACK"]
         assert acks and acks[-1].result == mavlink2.MAV_RESULT_ACCEPTED and acks[-1].target_system == 250
-        assert all(m._header.incompat_flags & 1 for m in replies)  # our replies are signed too
+        assert all(m.get_header().incompat_flags & 1 for m in replies)  # our replies are signed too
         assert f.commands().mode[1] == "AUTO.LOITER"
         n = f.stats["gcs"]["bad_signature"]
         ok.send_raw(frame)  # replayed: same timestamp

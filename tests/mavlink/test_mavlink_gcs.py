@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 from mavlink_helpers import FRAME, HOME3, free_udp_port
 
+from benchmarks.mavlink_demo import KinematicSim
 from cosim.mavlink import Control, Fleet
-from cosim.mavlink.demo import KinematicSim
 
 HERE = Path(__file__).parent
 

@@ -242,46 +242,54 @@ def test_many_in_process_ticks_apply_every_action() -> None:
         assert st["malformed"] == st["bad_crc"] == st["wrong_target"] == 0
 
 
+def _tick_frames(n_power: int, seed: int) -> list[list[bytes]]:
+    """Five ticks of the policy's frames (as the frame log keeps them), per tick a list of frames."""
+    f, link = start(n_power=n_power)
+    rng = np.random.default_rng(seed)
+    ticks = []
+    with f:
+        f.drain_frames()
+        for _ in range(5):
+            f.publish_state(f.t_sim_s + 1.0, HOME3 + [0, 0, 10], np.zeros((3, 3)), np.ones(3))
+            link.send_actions(rng.normal(size=(3, 3)), rng.dirichlet(np.ones(n_power), size=3))
+            f.poll()
+            ticks.append([fr.data for fr in f.drain_frames() if fr.direction == "in"])
+    return ticks
+
+
 def test_a_tick_in_one_datagram_acts_as_its_frames_one_by_one() -> None:
-    """The policy's batched datagram and the same frames sent one per datagram leave the fleet in the same
-    state with the same counters; a corrupted frame in a batch sends the whole datagram to the full parser,
-    which drops that frame (bad CRC) and applies the others."""
-    from cosim.mavlink import wire
+    """The policy's frames batched in one datagram and the same frames one per datagram leave the fleet in the
+    same state with the same counters; a corrupted frame in a batch is dropped (bad CRC), the others applied."""
+    ticks = _tick_frames(4, seed=5)
+    assert all(len(t) == 6 for t in ticks)
 
     def run(split_frames: bool, corrupt: int | None = None):
-        f, link = start(n_power=4)
-        rng = np.random.default_rng(5)
-        for _ in range(5):
-            f.publish_state(f.t_sim_s + 1.0, f.state.home + [0, 0, 10], np.zeros((3, 3)), np.ones(3))
-            link.send_actions(rng.normal(size=(3, 3)), rng.dirichlet(np.ones(4), size=3))
-            q = link._tr.to_fleet
-            data = q.pop()
-            assert not q
-            frames = [fr for fr, _ in wire.decode_lean_many(data)]
+        f, _ = start(n_power=4)
+        for k, frames in enumerate(ticks):
+            f.publish_state(k + 1.0, HOME3 + [0, 0, 10], np.zeros((3, 3)), np.ones(3))
             if corrupt is not None:
                 bad = bytearray(frames[corrupt])
                 bad[-1] ^= 0xFF
-                frames[corrupt] = bytes(bad)
-                data = b"".join(frames)
-            q.extend(frames if split_frames else [data])
+                frames = [*frames[:corrupt], bytes(bad), *frames[corrupt + 1:]]
+            for data in frames if split_frames else [b"".join(frames)]:
+                f.feed_datagram("policy", data)
             f.poll()
         st = {k: v for k, v in f.stats["policy"].items() if k != "rx_datagrams"}
         c = f.commands()
         out = (tuple(v.snapshot() for v in f.vehicles), c.vel_enu.tobytes(), c.power_split.tobytes(), st,
-               [(fr.sysid, fr.data) for fr in f.drain_frames() if fr.direction == "in"])
+               [(fr.sysid, fr.data) for fr in f.drain_frames() if fr.direction == "in"][-30:])
         f.close()
         return out
 
     assert run(False) == run(True)
     batched, single = run(False, corrupt=3), run(True, corrupt=3)
-    assert batched == single and batched[3]["bad_crc"] == 5
+    assert batched == single and batched[3]["bad_crc"] == 5 and batched[3]["rx_frames"] == 5 * 5 + 9
+    assert batched[2] != run(False)[2]  # UAV 2's split (frame 3) was not applied
 
 
 def test_a_large_fleet_gets_datagrams_the_parser_takes() -> None:
     """40 UAVs with a split: 80 frames a tick, sent as datagrams of at most 64 frames; every UAV gets its
     setpoint and split, nothing counted as overflow."""
-    from cosim.mavlink.transport import MAX_FRAMES_PER_DATAGRAM
-
     n = 40
     home = np.column_stack([np.arange(n) * 10.0, np.zeros(n), np.zeros(n)])
     f = make_fleet(n, clock=Clock(), n_power=3, home=home)
@@ -292,54 +300,63 @@ def test_a_large_fleet_gets_datagrams_the_parser_takes() -> None:
         f.publish_state(1.0, home + [0, 0, 10], np.zeros((n, 3)), np.ones(n))
         vel = np.random.default_rng(2).normal(size=(n, 3))
         split = np.full((n, 3), 0.25)
+        before = f.stats["policy"]
         link.send_actions(vel, split)
-        sizes = [len(__import__("cosim.mavlink.wire", fromlist=["x"]).decode_lean_many(d)) for d in link._tr.to_fleet]
-        assert sizes == [MAX_FRAMES_PER_DATAGRAM, 2 * n - MAX_FRAMES_PER_DATAGRAM]
         f.poll()
+        after = f.stats["policy"]
+        assert after["rx_datagrams"] - before["rx_datagrams"] == 2  # 64 + 16 frames
+        assert after["rx_frames"] - before["rx_frames"] == 2 * n and after["overflow"] == 0
         c = f.commands()
         assert np.array_equal(c.vel_enu, f32(vel)) and np.array_equal(c.power_split, split)
-        assert f.stats["policy"]["overflow"] == 0 and f.stats["policy"]["rx_frames"] >= 2 * n
 
 
 def test_commands_report_what_each_vehicle_says() -> None:
-    """``Fleet.commands`` (one pass, the policy-flown case inline) agrees with each vehicle's own accessors in every
-    state a vehicle can be in: policy offboard, an outside offboard owner, a policy position setpoint, hold,
-    takeoff, land, disarmed."""
+    """``Fleet.commands`` agrees with each vehicle's own accessors in every state a vehicle can be put in through
+    MAVLink: policy offboard, an outside offboard owner, a policy position setpoint, hold, takeoff, land, RTL,
+    disarmed."""
     from cosim.mavlink.px4 import Mode
-    from cosim.mavlink.vehicle import Setpoint, Source
 
-    f, link = start(n_power=2, n=3)
+    clock = Clock()
+    f, link = start(n_power=2, n=3, clock=clock)
+    gcs, policy = mavlink2.MAVLink(None, 255, 190), mavlink2.MAVLink(None, 190, 191)
     with f:
         rng = np.random.default_rng(5)
-        gcs = Source("gcs", 255, 190)
+        seen = set()
         for k in range(1, 40):
+            clock.advance(0.1)
             f.publish_state(k * 0.5, f.state.home + [0, 0, 10 + k], rng.normal(size=(3, 3)), np.ones(3))
             link.send_actions(rng.normal(size=(3, 3)), rng.random((3, 2)))
             f.poll()
-            v = f.vehicles[k % 3]
-            case = k % 7
-            if case == 1:
-                v.setpoints[gcs] = Setpoint(gcs, 0.0, 999, np.ones(3), None, None)
-                v.owner = gcs
-            elif case == 2:
-                sp = v.setpoints[v.policy]
-                v.setpoints[v.policy] = Setpoint(sp.source, sp.t, sp.seq, sp.vel_enu, np.zeros(3), None)
-            elif case in (3, 4, 5):
-                v.mode = (Mode.HOLD, Mode.TAKEOFF, Mode.LAND)[case - 3]
-                v.owner = None
-                v.takeoff_z = 50.0
-            elif case == 6:
-                v.armed = False
+            i, case = k % 3, k % 8
+            sysid = f.sysids[i]
+            if case == 1:  # an outside client takes it over
+                sp = mavlink2.MAVLink_set_position_target_local_ned_message(0, sysid, 1, 1, 3527, 0, 0, 0, 1.0, 2.0,
+                                                                            -0.5, 0, 0, 0, 0, 0)
+                f.feed_datagram("gcs", sp.pack(gcs))
+                f.feed_datagram("gcs", mavlink2.MAVLink_command_long_message(sysid, 1, 176, 0, 1, 6, 0, 0, 0, 0,
+                                                                             0).pack(gcs))
+            elif case == 2:  # the policy flies it to a position
+                f.feed_datagram("policy", mavlink2.MAVLink_set_position_target_local_ned_message(
+                    0, sysid, 1, 1, 2552, 5.0, 3.0, -20.0, 0, 0, 0, 0, 0, 0, 0, 0).pack(policy))
+            elif case == 4:  # to 500 m above the origin's altitude
+                assert link.command(i, mavlink2.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, np.nan, np.nan, np.nan, 1150.0) == ACC
+            elif case in (3, 5, 6):
+                assert link.set_mode(i, {3: Mode.HOLD, 5: Mode.LAND, 6: Mode.RTL}[case]) == ACC
+            elif case == 7:
+                assert link.command(i, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0.0, 21196.0) == ACC
             c = f.commands()
-            for i, veh in enumerate(f.vehicles):
-                assert np.array_equal(c.vel_enu[i], veh.velocity_enu())
-                assert c.controller[i] is veh.control
-                assert c.policy[i] == (veh.control is Control.POLICY)
-                assert c.armed[i] == veh.armed and c.mode[i] == veh.mode.px4_name
-                assert c.owner[i] == (None if veh.owner is None else str(veh.owner))
-                assert np.array_equal(c.power_split[i], veh.power_split)
-            assert set(c.controller) - {Control.POLICY} or k % 7 in (0, 2)  # (2: still the policy, a position)
+            for j, veh in enumerate(f.vehicles):
+                assert np.array_equal(c.vel_enu[j], veh.velocity_enu())
+                assert c.controller[j] is veh.control
+                assert c.policy[j] == (veh.control is Control.POLICY)
+                assert c.armed[j] == veh.armed and c.mode[j] == veh.mode.px4_name
+                assert c.owner[j] == (None if veh.owner is None else str(veh.owner))
+                assert np.array_equal(c.power_split[j], veh.power_split)
+            seen |= set(c.controller)
+            if case == 2:  # P control towards the position: capped at MPC_XY_CRUISE
+                assert c.controller[i] is Control.POLICY and np.hypot(*c.vel_enu[i, :2]) == pytest.approx(5.0)
             link.engage()  # back to policy OFFBOARD for the next case
+    assert seen == set(Control)
 
 
 def test_publish_state_copies_checks_and_takes_the_course() -> None:
@@ -358,9 +375,6 @@ def test_publish_state_copies_checks_and_takes_the_course() -> None:
             heading = st.heading.copy()
             for mine, theirs in ((st.pos, pos), (st.vel, vel), (st.battery, bat), (st.ground_z, ground)):
                 assert np.array_equal(mine, theirs) and not np.shares_memory(mine, theirs)
-            if k == 1:
-                own = [id(a) for a in (st.pos, st.vel, st.battery, st.heading)]
-            assert [id(a) for a in (st.pos, st.vel, st.battery, st.heading)] == own  # (written in place)
             assert st.t_sim == k * 0.5 and st.dt_last == 0.5 or k == 1
         given = np.array([0.1, 0.2, 0.3])
         f.publish_state(20.0, pos, vel * 10, bat, heading_rad=given)
@@ -381,30 +395,21 @@ def test_publish_state_copies_checks_and_takes_the_course() -> None:
             assert all(np.array_equal(a, b) for a, b in zip(after, before, strict=True)) and st.t_sim == 20.0
 
 
-def test_the_frame_log_keeps_a_policy_datagram_as_one_record() -> None:
-    """A tick's policy datagram is one ``FrameBatch`` in the log (``drain_frames`` still gives its frames one by
-    one); a datagram with our own echo in it is logged frame by frame without the echo; a full log counts the
-    frames of the record it drops."""
-    from cosim.mavlink import wire
-    from cosim.mavlink.fleet import Frame, FrameBatch
-
+def test_the_frame_log_keeps_every_frame_but_our_own_echo() -> None:
+    """A datagram of policy frames is logged frame by frame, in order; a frame from one of our own sysids in it is
+    dropped and counted, not logged; a full log counts the frames it drops."""
     f, link = start(n_power=2)
     with f:
         f.drain_frames()
         link.send_actions(np.ones((3, 3)), np.full((3, 2), 0.5))
-        data = link._tr.to_fleet[0]
         f.poll()
-        log = f.drain_frame_log()
-        assert [r.__class__ for r in log] == [FrameBatch]
-        batch = log[0]
-        assert batch.data == data and batch.sysids == (1, 1, 2, 2, 3, 3)
-        assert [fr.data for fr in batch.frames()] == [fr for fr, _ in wire.decode_lean_many(data)]
+        frames = f.drain_frames()
+        assert [fr.sysid for fr in frames] == [1, 1, 2, 2, 3, 3] and {fr.direction for fr in frames} == {"in"}
         echo = mavlink2.MAVLink_set_position_target_local_ned_message(
             0, 2, 1, 1, 3527, 0, 0, 0, 1.0, 0, 0, 0, 0, 0, 0, 0).pack(mavlink2.MAVLink(None, 1, 1))
-        sp = wire.decode_lean_many(data)[0][0]
+        sp = frames[0].data
         f.feed_datagram("policy", sp + echo + sp)
-        log = f.drain_frame_log()
-        assert all(r.__class__ is Frame for r in log) and [r.data for r in log] == [sp, sp]
+        assert [r.data for r in f.drain_frames()] == [sp, sp]
         assert f.stats["policy"]["own_echo"] == 1
     f2 = Fleet(FRAME, HOME3, n_power=2, record_limit=2)
     with f2:
@@ -413,7 +418,7 @@ def test_the_frame_log_keeps_a_policy_datagram_as_one_record() -> None:
         for _ in range(3):
             link2.send_actions(np.ones((3, 3)), np.full((3, 2), 0.5))
             f2.poll()
-        assert f2.counters["frames_overflow"] == 6  # the first tick's record: its six frames
+        assert f2.counters["frames_overflow"] == 16 and len(f2.drain_frames()) == 2
 
 
 def test_a_ground_function_is_asked_only_when_landing_detection_needs_it() -> None:
@@ -445,55 +450,3 @@ def test_a_ground_function_is_asked_only_when_landing_detection_needs_it() -> No
         f.publish_state(3.0, low, np.zeros((3, 3)), np.ones(3), ground_z_m=lambda x, y: np.full(3, np.nan))
         with pytest.raises(ValueError, match="ground_z_m"):
             f.state.ground_z  # noqa: B018
-
-
-@pytest.mark.parametrize(("n", "m"), [(1, 0), (3, 0), (3, 2), (4, 30)])
-def test_the_policy_tick_taken_at_once_is_the_frame_by_frame_result(n: int, m: int) -> None:
-    """The policy link's per-tick datagram, recognised and taken in one call per vehicle (``Fleet._feed``'s lane),
-    leaves every vehicle, counter and frame-log record as the frame-by-frame path does, and ``commands`` (its
-    steady-state shortcut) says what the vehicle-by-vehicle ``_commands`` says, through mode changes, a vehicle
-    held by another source, a split from a second datagram, and re-engaging."""
-    from cosim.mavlink import wire
-    from cosim.mavlink.px4 import Mode
-    from cosim.mavlink.vehicle import Setpoint, Source
-
-    clocks = [Clock(), Clock()]
-    (lane, lane_link), (ref, ref_link) = (start(n_power=m, clock=c, n=n) for c in clocks)
-    ref._lane_key = None  # the frame-by-frame path only
-    rng = np.random.default_rng(n * 100 + m)
-    gcs = Source("gcs", 255, 190)
-    shortcuts = 0
-    with lane, ref:
-        for k in range(60):
-            vel, split = rng.normal(size=(n, 3)) * 5, rng.random((n, m))
-            event = k % 9
-            for f, link, clock in ((lane, lane_link, clocks[0]), (ref, ref_link, clocks[1])):
-                clock.advance(0.01)
-                f.publish_state(k * 0.5, f.state.home + [0, 0, 10 + k], vel, np.ones(n))
-                link.send_actions(vel, split if m else None)
-                if event == 3 and m:  # a second datagram in the same poll: the first UAV's split alone
-                    for payload in power_split_payloads(f.state.time_boot_ms, split[0][::-1].copy()):
-                        link._send_payload(wire.TUNNEL, wire.tunnel_payload(f.sysids[0], 1, TUNNEL_POWER_SPLIT,
-                                                                             payload))
-                f.poll()
-                v = f.vehicles[k % n]
-                if event == 5:
-                    link.set_mode(k % n, Mode.HOLD)
-                elif event == 6:
-                    v.setpoints[gcs] = Setpoint(gcs, f.state.t_sim, 999, np.ones(3), None, None)
-                    v.owner = gcs
-                elif event == 8:
-                    link.engage()
-            a, b = lane.commands(), ref.commands()
-            shortcuts += lane._steady is not None and a.policy is lane._steady[1]  # (the shortcut's shared array)
-            for fa, fb, fc in zip(a, b, lane._commands(), strict=True):
-                if isinstance(fa, np.ndarray):
-                    assert fa.dtype == fb.dtype and np.array_equal(fa, fb) and np.array_equal(fa, fc)
-                else:
-                    assert fa == fb == fc
-            assert [v.snapshot() for v in lane.vehicles] == [v.snapshot() for v in ref.vehicles]
-            assert [v.setpoints_ignored for v in lane.vehicles] == [v.setpoints_ignored for v in ref.vehicles]
-            assert lane.stats == ref.stats
-            la, lb = lane.drain_frame_log(), ref.drain_frame_log()
-            assert la == lb and len(la) >= 1
-    assert shortcuts >= 20  # (most ticks: every UAV flown by the policy)

@@ -8,6 +8,7 @@ import socket
 import struct
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -358,12 +359,14 @@ def test_reset_starts_a_new_episode(fleet: Fleet, gcs: Client) -> None:
     fleet.reset(HOME3 + 1.0)
     assert not fleet.commands().armed.any() and fleet.t_sim_s == 0.0
     assert np.allclose(fleet.state.home, HOME3 + 1.0)
-    v = fleet.vehicles[0]
-    assert v.param("MIS_TAKEOFF_ALT") == 7.0 and v.streams["gcs"]["GLOBAL_POSITION_INT"][0] == 1.0  # kept
+    assert fleet.vehicles[0].params["MIS_TAKEOFF_ALT"] == 7.0  # kept, and so is the message interval
+    reply = gcs.exchange(mavlink2.MAVLink_command_long_message(1, 1, 510, 0, 33, 0, 0, 0, 0, 0, 0))
+    assert types(reply, "MESSAGE_INTERVAL")[-1].interval_us == 1_000_000
 
 
 def test_demo_server_runs_and_reports_bad_endpoints() -> None:
-    cmd = [sys.executable, "-m", "cosim.mavlink.demo", "--uavs", "2", "--duration", "1", "--policy", "circle"]
+    demo = Path(__file__).resolve().parents[2] / "benchmarks" / "mavlink_demo.py"
+    cmd = [sys.executable, str(demo), "--uavs", "2", "--duration", "1", "--policy", "circle"]
     ok = subprocess.run(cmd + ["--endpoint", "gcs=udpin:127.0.0.1:0"], capture_output=True, text=True, timeout=30)
     assert ok.returncode == 0, ok.stderr
     lines = [json.loads(x) for x in ok.stdout.splitlines()]
