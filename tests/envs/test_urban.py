@@ -168,6 +168,7 @@ def test_secondary_reward_and_entities(env):
 
 def test_destination_observation_encodings(tiny):
     from cosim.envs.urban import urban_config_from_dict
+    from cosim.envs.urban.observe import destination_direction
     from cosim.errors import CosimError
 
     e = UrbanEnv(str(tiny))
@@ -178,20 +179,18 @@ def test_destination_observation_encodings(tiny):
         size, d_end = max(x1 - x0, y1 - y0), sc.episode.d_end_m
         L = e.obs_layout
         for a, o in obs.items():
-            i = e._index[a]
+            i = e.agent_index[a]
             rel = e.dest[i] - e.pos[i]
             d = np.linalg.norm(rel)
             np.testing.assert_allclose(o[L["destination"]], rel / max(d, d_end), rtol=1e-6)
             assert o[L["distance"]][0] == pytest.approx(np.log1p(d / d_end) / np.log1p(size / d_end), rel=1e-6)
-        # at the destination: a zero vector and distance 0; 10 m out: |u| = 1
-        e.pos[0] = e.dest[0]
-        e.pos[1] = e.dest[1] + [d_end, 0, 0]
-        e._prev = e._quantities(e.radio_tick)
-        o = e._observe(e.radio_tick)
-        assert np.all(o["uav_0"][L["destination"]] == 0) and o["uav_0"][L["distance"]][0] == 0
-        np.testing.assert_allclose(o["uav_1"][L["destination"]], [-1, 0, 0], atol=1e-6)
     finally:
         e.close()
+    # at the destination: a zero vector and distance 0; d_end out: |u| = 1; 5 m out: |u| = 0.5
+    rel = np.array([[0.0, 0.0, 0.0], [-d_end, 0.0, 0.0], [0.0, 0.0, 5.0]])
+    u, dist = destination_direction(rel, np.linalg.norm(rel, axis=1), d_end, size)
+    np.testing.assert_array_equal(u, [[0, 0, 0], [-1, 0, 0], [0, 0, 5.0 / d_end]])
+    assert dist[0] == 0 and dist[1] == pytest.approx(np.log(2) / np.log1p(size / d_end))
     a = UrbanEnv(str(tiny), config=UrbanConfig(destination_obs="absolute"))
     try:
         obs, _ = a.reset(seed=0)
@@ -251,7 +250,7 @@ def test_sb3_sac_through_supersuit(tiny):
 
 def test_max_surface_along_equals_the_numpy_form():
     """The compiled sweep under a move gives the numpy form's numbers (samples off the grid ignored)."""
-    from cosim.envs.urban import _max_surface_along
+    from cosim.envs.urban.events import max_surface_along
     from tests.reference.synthetic_city import manhattan_dsm
 
     dsm = manhattan_dsm(np.random.default_rng(1), size_m=300.0)
@@ -270,34 +269,52 @@ def test_max_surface_along_equals_the_numpy_form():
             b = a.copy()
         if i % 11 == 0:  # wholly off the grid: -inf
             a[:, 0], b[:, 0] = -50.0, -40.0
-        np.testing.assert_array_equal(_max_surface_along(dsm, a, b), reference(a, b))
+        np.testing.assert_array_equal(max_surface_along(dsm, a, b), reference(a, b))
 
 
-def test_apply_inputs_equal_the_numpy_form_bit_for_bit():
-    """``apply``'s compiled input pass (clip, finished UAVs, the split's mask and NaN/inf) gives the bytes of its
-    numpy form (``clip_velocity``, ``np.where``, ``np.nan_to_num``), and refuses the same inputs."""
-    from cosim.envs.urban import _apply_inputs, _apply_inputs_reference
+def test_apply_clips_setpoints_and_masks_the_split(env):
+    """``apply`` (the MAVLink path): the velocity clipped to the limits (horizontal speed scaled, v_z clipped),
+    the split used as given on the connected slots (NaN -> 0), 0 elsewhere; a non-finite velocity is refused."""
+    env.reset(seed=5)
+    vxy, vz = env.velocity_limits()
+    mask = env.radio_tick.connected_mask.copy()
+    assert mask.any()  # (all slots connected here: the mask itself is checked in test_clip_setpoints_hand_cases)
+    split = np.full((env.n_uav, env.m), 0.1)
+    split[0, 0] = np.nan
+    p0 = env.pos.copy()
+    env.apply(np.array([[3 * vxy, 4 * vxy, 2 * vz], [0.5, -0.25, -3 * vz]]), split)
+    np.testing.assert_allclose(env.vel, [[0.6 * vxy, 0.8 * vxy, vz], [0.5, -0.25, -vz]], rtol=1e-15)
+    np.testing.assert_allclose(env.pos - p0, env.vel * env.current.scenario.episode.tick_s, rtol=1e-12)
+    expect = np.where(mask, 0.1, 0.0)
+    expect[0, 0] = 0.0
+    np.testing.assert_array_equal(env.split, expect)
+    for bad in (np.nan, np.inf):
+        with pytest.raises(ActionError, match="finite"):
+            env.apply(np.array([[bad, 0, 0], [0, 0, 0]]), split)
 
-    rng = np.random.default_rng(0)
-    refused = 0
-    for t in range(2000):
-        n, m = int(rng.integers(1, 6)), int(rng.integers(0, 6))
-        vel = rng.normal(size=(n, 3)) * rng.choice([0.5, 5, 50])
-        if t % 7 == 0:
-            vel[rng.integers(n), rng.integers(3)] = rng.choice([np.nan, np.inf, -np.inf])
-        if t % 11 == 0:
-            vel[0, :2] = 0.0
-        if t % 13 == 0:
-            vel[0] = [-0.0, -0.0, -0.0]
-        split = rng.normal(size=(n, m))
-        if m and t % 3 == 0:
-            split[0, rng.integers(m)] = rng.choice([np.nan, np.inf, -np.inf, -0.0])
-        alive, mask = rng.random(n) > 0.3, rng.random((n, m)) > 0.3
-        vxy, vz = float(rng.uniform(1, 20)), float(rng.uniform(1, 5))
-        got = _apply_inputs(vel, split, alive, mask, vxy, vz)
-        ref = _apply_inputs_reference(vel, split, alive, mask, vxy, vz)
-        assert got[2] == ref[2]
-        refused += not ref[2]
-        if ref[2]:
-            assert got[0].tobytes() == ref[0].tobytes() and got[1].tobytes() == ref[1].tobytes()
-    assert 0 < refused < 2000
+
+def test_clip_setpoints_hand_cases():
+    from cosim.envs.urban.actions import clip_setpoints
+
+    vel = np.array([[30.0, 40.0, -9.0], [1.0, 2.0, 3.0], [7.0, 7.0, 7.0]])
+    split = np.array([[np.inf, 0.2], [-np.inf, np.nan], [0.3, 0.4]])
+    alive = np.array([True, True, False])
+    mask = np.array([[True, False], [True, True], [True, True]])
+    v, s = clip_setpoints(vel, split, alive, mask, 10.0, 5.0)
+    np.testing.assert_allclose(v, [[6.0, 8.0, -5.0], [1.0, 2.0, 3.0], [0.0, 0.0, 0.0]], rtol=1e-15)
+    big = np.finfo(np.float64).max
+    np.testing.assert_array_equal(s, [[big, 0.0], [-big, 0.0], [0.3, 0.4]])
+    with pytest.raises(ActionError):
+        clip_setpoints(np.array([[np.nan, 0.0, 0.0]]), np.zeros((1, 2)), alive[:1], mask[:1], 10.0, 5.0)
+
+
+def test_power_split_hand_cases():
+    """delta = epsilon softmax(logit_scale a) over the connected slots; no connected slot: all 0."""
+    from cosim.envs.urban.actions import power_split
+
+    a = np.array([[0.0, 0.0, 1.0], [0.5, 0.0, 0.0], [1.0, 1.0, 1.0]])
+    mask = np.array([[True, True, False], [True, True, True], [False, False, False]])
+    s = power_split(a, mask, 2.0, 0.6)
+    e = np.exp(1.0)  # logit_scale 2 * 0.5
+    np.testing.assert_allclose(s, [[0.3, 0.3, 0.0], [0.6 * e / (e + 2), 0.6 / (e + 2), 0.6 / (e + 2)],
+                                   [0.0, 0.0, 0.0]], rtol=1e-15)
