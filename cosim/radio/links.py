@@ -6,6 +6,7 @@ Noise is thermal k_B T B at T = 290 K (-173.98 dBm/Hz) plus the receiver noise f
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 K_BOLTZMANN = 1.380649e-23
@@ -54,20 +55,63 @@ def associate(rx_dbm: np.ndarray, active: np.ndarray, m: int) -> tuple[np.ndarra
     """Per UAV, the (at most) ``m`` active devices with the strongest received power, strongest first.
 
     Returns (index (n_uav, m) int, -1 where unused; mask (n_uav, m) bool). Paper: {j_1..j_m} = argmax.
-    Ties go to the lower index (a stable sort). Only finite powers connect: +inf ranks first and NaN
-    last, and a slot either takes stays unused (-1, False).
+    Ties go to the lower index (the order of ``np.argsort(-rx, kind="stable")``, NaN last).
     """
+    rx = np.ascontiguousarray(rx_dbm, float)
+    n_uav, n_dev = rx.shape
+    idx = np.empty((n_uav, m), np.int64)
+    mask = np.empty((n_uav, m), bool)
+    _top_m(rx, np.ascontiguousarray(active, bool).reshape(n_dev), idx, mask)
+    return idx, mask
+
+
+def associate_numpy(rx_dbm: np.ndarray, active: np.ndarray, m: int) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`associate` by a stable argsort (the reference for its tests)."""
     rx = np.where(np.asarray(active, bool)[None, :], rx_dbm, -np.inf)
     n_uav, n_dev = rx.shape
-    idx = np.full((n_uav, m), -1)
-    mask = np.zeros((n_uav, m), bool)
     if n_dev == 0:
-        return idx, mask
+        return np.full((n_uav, m), -1), np.zeros((n_uav, m), bool)
     order = np.argsort(-rx, axis=1, kind="stable")[:, :m]
-    k = order.shape[1]
-    mask[:, :k] = np.isfinite(np.take_along_axis(rx, order, axis=1))
-    idx[:, :k] = np.where(mask[:, :k], order, -1)
+    mask = np.isfinite(rx[np.arange(n_uav)[:, None], order])
+    idx = np.where(mask, order, -1)
+    if idx.shape[1] < m:
+        idx = np.concatenate([idx, np.full((n_uav, m - idx.shape[1]), -1)], axis=1)
+        mask = np.concatenate([mask, np.zeros((n_uav, m - mask.shape[1]), bool)], axis=1)
     return idx, mask
+
+
+@numba.njit(cache=True)
+def _top_m(rx: np.ndarray, active: np.ndarray, idx: np.ndarray, mask: np.ndarray) -> None:
+    """The m strongest finite active entries per row, strongest first, ties to the lower index, as the stable
+    argsort orders them: active +inf entries come first and, not being finite, leave unused slots (-1, False)
+    in front; then -1 and False where there are too few."""
+    n_dev, m = rx.shape[1], idx.shape[1]
+    taken = np.zeros(n_dev, np.bool_)
+    for i in range(rx.shape[0]):
+        taken[:] = False
+        k = 0
+        for j in range(n_dev):
+            if k < m and active[j] and rx[i, j] == np.inf:
+                idx[i, k] = -1
+                mask[i, k] = False
+                k += 1
+        while k < m:
+            best = -1
+            for j in range(n_dev):
+                v = rx[i, j]
+                if taken[j] or not active[j] or not (-np.inf < v < np.inf):  # NaN and +-inf: never connected
+                    continue
+                if best < 0 or v > rx[i, best]:
+                    best = j
+            if best < 0:
+                break
+            taken[best] = True
+            idx[i, k] = best
+            mask[i, k] = True
+            k += 1
+        for kk in range(k, m):
+            idx[i, kk] = -1
+            mask[i, kk] = False
 
 
 def power_split(logits: np.ndarray, epsilon: float = 1.0, mask: np.ndarray | None = None) -> np.ndarray:

@@ -98,17 +98,21 @@ def test_lin_to_db():
     assert lin_to_db(0.0) == -np.inf
 
 
-def test_associate_ties_and_non_finite_powers():
-    """Ties go to the lower index; -inf (absent) and inactive devices never connect; +inf ranks first and NaN
-    last, and neither connects (the slot stays -1, False)."""
-    rx = np.array([[-80.0, -70.0, -80.0, -np.inf, -60.0, -90.0],
-                   [np.inf, -70.0, np.nan, -70.0, -75.0, -50.0]])
-    active = np.array([True, True, True, True, True, False])
-    idx, mask = associate(rx, active, 4)
-    np.testing.assert_array_equal(idx, [[4, 1, 0, 2], [-1, 1, 3, 4]])
-    np.testing.assert_array_equal(mask, [[True] * 4, [False, True, True, True]])
-    idx, mask = associate(rx[:, :1], active[:1], 3)  # fewer devices than m
-    np.testing.assert_array_equal(idx, [[0, -1, -1], [-1, -1, -1]])
-    assert not mask[:, 1:].any() and mask[0, 0] and not mask[1, 0]
-    idx, mask = associate(np.zeros((2, 0)), np.zeros(0, bool), 2)  # no devices
-    assert idx.shape == (2, 2) and (idx == -1).all() and not mask.any()
+def test_associate_equals_the_stable_argsort():
+    """The compiled top-m selection orders like np.argsort(-rx, kind="stable"): ties, -inf, +inf, NaN."""
+    from cosim.radio.links import associate_numpy
+
+    rng = np.random.default_rng(0)
+    for t in range(3000):
+        n_uav, n_dev, m = int(rng.integers(1, 6)), int(rng.integers(0, 30)), int(rng.integers(1, 8))
+        rx = rng.normal(-80, 10, (n_uav, n_dev))
+        if t % 3 == 0:
+            rx = np.round(rx / 5) * 5  # ties
+        rx[rng.random(rx.shape) < 0.2] = -np.inf
+        if t % 5 == 0:
+            rx[rng.random(rx.shape) < 0.1] = np.inf
+        if t % 7 == 0:
+            rx[rng.random(rx.shape) < 0.1] = np.nan
+        act = rng.random(n_dev) < 0.8
+        (i1, m1), (i2, m2) = associate(rx, act, m), associate_numpy(rx, act, m)
+        assert np.array_equal(i1, i2) and np.array_equal(m1, m2)
