@@ -55,28 +55,14 @@ def associate(rx_dbm: np.ndarray, active: np.ndarray, m: int) -> tuple[np.ndarra
     """Per UAV, the (at most) ``m`` active devices with the strongest received power, strongest first.
 
     Returns (index (n_uav, m) int, -1 where unused; mask (n_uav, m) bool). Paper: {j_1..j_m} = argmax.
-    Ties go to the lower index (the order of ``np.argsort(-rx, kind="stable")``, NaN last).
+    Ties go to the lower index (the order of ``np.argsort(-rx, kind="stable")``, NaN last); only finite
+    powers connect (a slot +inf or NaN would take stays -1, False). A compiled top-m selection.
     """
     rx = np.ascontiguousarray(rx_dbm, float)
     n_uav, n_dev = rx.shape
     idx = np.empty((n_uav, m), np.int64)
     mask = np.empty((n_uav, m), bool)
     _top_m(rx, np.ascontiguousarray(active, bool).reshape(n_dev), idx, mask)
-    return idx, mask
-
-
-def associate_numpy(rx_dbm: np.ndarray, active: np.ndarray, m: int) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`associate` by a stable argsort (the reference for its tests)."""
-    rx = np.where(np.asarray(active, bool)[None, :], rx_dbm, -np.inf)
-    n_uav, n_dev = rx.shape
-    if n_dev == 0:
-        return np.full((n_uav, m), -1), np.zeros((n_uav, m), bool)
-    order = np.argsort(-rx, axis=1, kind="stable")[:, :m]
-    mask = np.isfinite(rx[np.arange(n_uav)[:, None], order])
-    idx = np.where(mask, order, -1)
-    if idx.shape[1] < m:
-        idx = np.concatenate([idx, np.full((n_uav, m - idx.shape[1]), -1)], axis=1)
-        mask = np.concatenate([mask, np.zeros((n_uav, m - mask.shape[1]), bool)], axis=1)
     return idx, mask
 
 

@@ -76,6 +76,19 @@ def test_associate_top_m_strongest_first():
     assert idx.shape == (2, 4) and mask.sum() == 4
 
 
+def test_associate_ties_and_non_finite_powers():
+    """Ties go to the lower index; -inf (absent) and inactive devices never connect; +inf ranks first and NaN
+    last, and neither connects (the slot stays -1, False)."""
+    rx = np.array([[-80.0, -70.0, -80.0, -np.inf, -60.0, -90.0],
+                   [np.inf, -70.0, np.nan, -70.0, -75.0, -50.0]])
+    active = np.array([True, True, True, True, True, False])
+    idx, mask = associate(rx, active, 4)
+    np.testing.assert_array_equal(idx, [[4, 1, 0, 2], [-1, 1, 3, 4]])
+    np.testing.assert_array_equal(mask, [[True] * 4, [False, True, True, True]])
+    idx, mask = associate(np.zeros((2, 0)), np.zeros(0, bool), 2)  # no devices
+    assert idx.shape == (2, 2) and (idx == -1).all() and not mask.any()
+
+
 def test_iot_sinr_hand_case():
     # 1 UAV, 3 devices; gains -100, -110, -120 dB; UAV 23 dBm split (0.6, 0.4) over devices 0, 1;
     # device 2 (unconnected, 23 dBm) interferes
@@ -100,7 +113,7 @@ def test_lin_to_db():
 
 def test_associate_equals_the_stable_argsort():
     """The compiled top-m selection orders like np.argsort(-rx, kind="stable"): ties, -inf, +inf, NaN."""
-    from cosim.radio.links import associate_numpy
+    from tests.reference.links import associate as associate_numpy
 
     rng = np.random.default_rng(0)
     for t in range(3000):
