@@ -20,8 +20,8 @@ from cosim.scenarios.raster import Grid
 from cosim.scenarios.scenario_files import BuildReport, ScenarioParams, finish_scenario, street_mask, sub_rng
 from cosim.traffic.netfile import pedestrian_network, strip_xml_header, write_bytes
 from cosim.traffic.sumo_tools import binary, run_tool
-from cosim.world.dsm import write_geotiff
 from cosim.world.geo import GeoFrame
+from cosim.world.rasters import write_geotiff
 
 LAYOUTS = ("grid", "perturbed", "superblock", "spider")
 HEIGHT_DISTS = ("lognormal", "uniform")

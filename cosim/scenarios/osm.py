@@ -35,8 +35,9 @@ from cosim.traffic.netfile import (
     write_bytes,
 )
 from cosim.traffic.sumo_tools import binary, run_tool, typemap
-from cosim.world.dsm import load_dsm, write_geotiff
+from cosim.world.dsm import load_dsm
 from cosim.world.geo import GeoFrame, SumoFrame
+from cosim.world.rasters import write_geotiff
 
 #: typemaps and options of SUMO's osmWebWizard / osmBuild for a pedestrian-ready network
 OSM_TYPEMAPS = ("osmNetconvert.typ.xml", "osmNetconvertUrbanDe.typ.xml", "osmNetconvertPedestrians.typ.xml")

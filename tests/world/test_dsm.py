@@ -9,9 +9,9 @@ import pytest
 import tifffile
 
 from cosim.errors import DataError
-from cosim.world.dsm import (
-    DSM,
-    load_dsm,
+from cosim.world.dsm import DSM, load_dsm
+from cosim.world.geo import GeoFrame
+from cosim.world.rasters import (
     read_esri_ascii,
     read_geotiff,
     read_npy,
@@ -19,7 +19,6 @@ from cosim.world.dsm import (
     write_esri_ascii,
     write_geotiff,
 )
-from cosim.world.geo import GeoFrame
 from tests.conftest import shared_file
 
 FRAME = GeoFrame(43.3, -2.95)
@@ -253,8 +252,9 @@ def test_dsm_not_covering_the_area(tmp_path):
 
 
 def test_compiled_nearest_cell_lookup_matches_numpy():
-    """``ground_at``/``surface_at(outside=None)`` (compiled for 1-D float arrays) = the numpy floor/clip/index, on
-    float64 grids and on the float32 grids ``load_dsm`` makes (same values, same dtype)."""
+    """``ground_at``/``surface_at(outside=None)`` (compiled) = the numpy floor/clip/index, on float64 grids and on
+    the float32 grids ``load_dsm`` makes (same values, same dtype), for 1-D, 2-D, scalar and broadcast points;
+    non-finite points are an error."""
     rng = np.random.default_rng(4)
     for dtype in (np.float64, np.float32):
         g = (rng.random((30, 40)) * 50).astype(dtype)
@@ -274,3 +274,11 @@ def _check_nearest(d, g, rng):
         assert got.dtype == g.dtype and np.array_equal(got, g[iy, ix])
         assert np.array_equal(d.surface_at(x, y, outside=None), d.surface_m[iy, ix])
     assert d.ground_at(np.array([2.0]), np.array([30.0]), outside=None).shape == (1,)
+    x2, y2 = rng.uniform(-100, 120, (3, 4)), rng.uniform(-50, 100, (3, 4))
+    iy = np.minimum(np.maximum(np.floor((y2 - d.y0_m) / d.res_m), 0), ny - 1).astype(np.intp)
+    ix = np.minimum(np.maximum(np.floor((x2 - d.x0_m) / d.res_m), 0), nx - 1).astype(np.intp)
+    assert np.array_equal(d.ground_at(x2, y2, outside=None), g[iy, ix])  # 2-D
+    assert np.array_equal(d.ground_at(x2, y2[0, 0], outside=None), g[iy[0, 0], ix])  # broadcast
+    assert d.ground_at(float(x2[0, 0]), float(y2[0, 0]), outside=None) == g[iy[0, 0], ix[0, 0]]  # scalars
+    with pytest.raises(ValueError, match="finite"):
+        d.ground_at(np.array([1.0, np.nan]), np.array([30.0, 30.0]), outside=None)
