@@ -247,12 +247,12 @@ class Fleet:
         """:meth:`drain_frames` under the name ``cosim/loop.py`` still calls until it takes that (issue 14)."""
         return self.drain_frames()
 
-    def _record(self, direction: str, tr: str, sysid: int, data: bytes) -> None:
+    def _record(self, t_wall: float, direction: str, tr: str, sysid: int, data: bytes) -> None:
         frames = self._frames
         if frames is not None:
             if len(frames) == frames.maxlen:
                 self.counters["frames_overflow"] += 1
-            frames.append(Frame(self._clock(), direction, tr, sysid, bytes(data)))
+            frames.append(Frame(t_wall, direction, tr, sysid, bytes(data)))
 
     # -------------------------------------------------------------- I/O
     def poll(self) -> None:
@@ -290,19 +290,20 @@ class Fleet:
 
     def _feed(self, tr: Transport, datagrams: list[tuple[bytes, Address | None]]) -> None:
         """One link's datagrams, in order: every frame decoded by the link's parser, then dispatched."""
-        by_sysid = self._by_sysid
+        by_sysid, stats, name = self._by_sysid, tr.stats, tr.name
         for data, addr in datagrams:
-            tr.stats.rx_datagrams += 1
-            for msg in tr.parser.parse(data, tr.stats):
+            stats.rx_datagrams += 1
+            wall = self._clock()
+            for msg in tr.parser.parse(data, stats):
                 sysid = msg.get_srcSystem()
                 if sysid in by_sysid:  # a router looping our own traffic back
-                    tr.stats.own_echo += 1
+                    stats.own_echo += 1
                     continue
-                tr.stats.rx_frames += 1
-                tr.note_client(addr, self._clock())
+                stats.rx_frames += 1
+                tr.note_client(addr, wall)
                 target = getattr(msg, "target_system", 0)
-                self._record("in", tr.name, target if target in by_sysid else 0, msg.get_msgbuf())
-                self._dispatcher.handle(tr, Source(tr.name, sysid, msg.get_srcComponent()), addr, msg)
+                self._record(wall, "in", name, target if target in by_sysid else 0, msg.get_msgbuf())
+                self._dispatcher.handle(tr, Source(name, sysid, msg.get_srcComponent()), addr, msg)
 
     def _reply(self, tr: Transport, v: Vehicle, addr: Address | None, msg: Any) -> None:
         self._broadcast(tr, v, msg, [addr])
@@ -318,7 +319,7 @@ class Fleet:
             self.counters["encode_errors"] += 1
             return
         enc.seq = (enc.seq + 1) & 0xFF
-        self._record("out", tr.name, v.sysid, data)
+        self._record(self._clock(), "out", tr.name, v.sysid, data)
         for d in dests:
             tr.send(data, d)
 

@@ -28,6 +28,7 @@ POLICY_TRANSPORT = "policy"
 _SETPOINT = mavlink2.MAVLink_set_position_target_local_ned_message
 _TUNNEL = mavlink2.MAVLink_tunnel_message
 _ACCEPTED = mavlink2.MAV_RESULT_ACCEPTED
+_F32_MAX = float(np.finfo(np.float32).max)
 
 
 class PolicyLink:
@@ -81,17 +82,14 @@ class PolicyLink:
             split = np.asarray(power_split, dtype=float)
             if split.shape != (n, m):
                 raise ValueError(f"power_split must be a finite ({n}, {m}) array, got shape {split.shape}")
-        with np.errstate(over="ignore"):
-            v32 = vel.astype(np.float32)
-            s32 = None if split is None else split.astype(np.float32)
-        if not np.isfinite(v32).all() or (s32 is not None and not np.isfinite(s32).all()):
+        if not ((np.abs(vel) <= _F32_MAX).all() and (split is None or (np.abs(split) <= _F32_MAX).all())):
             raise ValueError("vel_enu and power_split must be finite float32 values (MAVLink's type)")
         t_ms = self._time_boot_ms()
         frames = []
-        for i, (sysid, (ve, vn, vu)) in enumerate(zip(self.sysids, v32.tolist(), strict=True)):
-            frames.append(self._setpoint(sysid, t_ms, ve, vn, vu))
-            if s32 is not None:
-                for p in power_split_payloads(t_ms, s32[i]):
+        for i, (sysid, (ve, vn, vu)) in enumerate(zip(self.sysids, vel.tolist(), strict=True)):
+            frames.append(self._setpoint(sysid, t_ms, ve, vn, vu))  # (pymavlink rounds to float32)
+            if split is not None:
+                for p in power_split_payloads(t_ms, split[i]):
                     frames.append(self._pack(_TUNNEL(sysid, px4.VEHICLE_COMPID, px4.TUNNEL_POWER_SPLIT, len(p),
                                                      p.ljust(TUNNEL_PAYLOAD_LEN, b"\0"))))
         for k in range(0, len(frames), MAX_FRAMES_PER_DATAGRAM):
@@ -140,7 +138,7 @@ class PolicyLink:
         main, sub = Mode.OFFBOARD.value
         for i in idx:
             sysid = self.sysids[i]
-            self._tr.client_send(self._setpoint(sysid, t_ms, *vel[i].astype(np.float32).tolist()))
+            self._tr.client_send(self._setpoint(sysid, t_ms, *vel[i].tolist()))
             self._send_command(sysid, arm, 1.0)
             self._send_command(sysid, mode, float(mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(main), float(sub))
         self._serve()

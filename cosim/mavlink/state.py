@@ -70,9 +70,8 @@ class FleetState:
         heading = _finite(heading_rad, n, "heading_rad")
         ground = None if ground_z_m is None or callable(ground_z_m) else _finite(ground_z_m, n, "ground_z_m")
         if heading is None:  # the course, where the UAV moves fast enough to have one
-            heading = self.heading.copy()
             moving = np.hypot(vel[:, 0], vel[:, 1]) > HEADING_MIN_SPEED_MPS
-            heading[moving] = np.arctan2(vel[moving, 0], vel[moving, 1])
+            heading = np.where(moving, np.arctan2(vel[:, 0], vel[:, 1]), self.heading)
         if self.have_state and t_sim_s > self.t_sim:
             self.dt_last = float(t_sim_s) - self.t_sim
         self.t_sim = float(t_sim_s)
