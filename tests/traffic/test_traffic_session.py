@@ -94,12 +94,16 @@ def test_count_stays_in_range_over_a_long_run(small_city: Path, lo: int, hi: int
     sc = load_scenario(small_city)
     with PedestrianSession.from_scenario(sc, seed=2, pd_min=lo, pd_max=hi) as s:
         s.start()
-        counts = np.array([s.step().n for _ in range(4000)])
-        made = s._hold._serial
+        counts, seen = [], set()
+        for _ in range(4000):
+            st = s.step()
+            counts.append(st.n)
+            seen.update(st.active_ids())
+    counts = np.array(counts)
     assert counts.min() >= lo and counts.max() <= hi
     if lo < hi:
         assert len(np.unique(counts)) > 2  # the count moves within the range
-        assert made > hi  # persons leave and new ones come (not the same ones for ever)
+        assert len(seen) > hi  # persons leave and new ones come (not the same ones for ever)
 
 
 def test_second_concurrent_session_is_a_clear_error(grid_net: Path):
