@@ -183,8 +183,6 @@ class UrbanEnv(ParallelEnv):
                          sc.episode.d_end_m, cfg.uav_collision_m)
         terms = reward_terms(cfg, self._prev, cur, energy_j, self.pos[:, 2], z_surface, flying, ev)
         r = np.where(flying, total(terms), 0.0)
-        breakdown = np.stack(list(terms.values()))
-        breakdown[:, ~flying] = 0.0
         done = ev.done
         truncate = self.t_s >= sc.episode.t_end_s - 1e-9
         mt = self.metrics
@@ -205,7 +203,8 @@ class UrbanEnv(ParallelEnv):
         # per-agent values as Python scalars, converted once per array
         r_l, term_l, trunc_l, done_l = r.tolist(), term_v.tolist(), trunc_v.tolist(), done.tolist()
         qos_l, sinr_l, d_l = cur["qos"].tolist(), tick.sinr_ub_db.tolist(), cur["d_D"].tolist()
-        names, rows = tuple(terms), breakdown.T.tolist()
+        terms_l = {k: v.tolist() for k, v in terms.items()}
+        fly_l = flying.tolist()
         self.uav_soc = soc = self.energy.soc
         ec_l, soc_l = ec.tolist(), soc.tolist()
         rewards: dict[str, float] = {}
@@ -215,9 +214,9 @@ class UrbanEnv(ParallelEnv):
         for a in agents:
             i = self._index[a]
             rewards[a], terms_d[a], truncs[a] = r_l[i], term_l[i], trunc_l[i]
+            breakdown = {k: v[i] for k, v in terms_l.items()} if fly_l[i] else dict.fromkeys(terms_l, 0.0)
             infos[a] = {"reward_secondary": qos_l[i], "qos": qos_l[i], "sinr_ub_db": sinr_l[i], "energy_j": ec_l[i],
-                        "battery_frac": soc_l[i], "distance_m": d_l[i],
-                        "reward_terms": dict(zip(names, rows[i], strict=True))}
+                        "battery_frac": soc_l[i], "distance_m": d_l[i], "reward_terms": breakdown}
             if done_l[i] or truncate:
                 infos[a]["outcome"] = mt.outcome[i] or "timeout"
         if truncate:

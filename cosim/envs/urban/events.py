@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cached_property, lru_cache
 
 import numba
 import numpy as np
@@ -26,7 +26,7 @@ class StepEvents:
     arrived: np.ndarray  # 3D distance to the destination <= d_end, and no crash
     battery: np.ndarray  # battery depleted (BR <= 0), and not arrived
 
-    @property
+    @cached_property
     def done(self) -> np.ndarray:
         """UAVs whose flight ends this step."""
         return self.arrived | self.crash_building | self.crash_uav | self.battery | self.out_of_box
