@@ -120,8 +120,6 @@ class Fleet:
         self.vehicles = [Vehicle(i, s, self.state, self._link_now) for i, s in enumerate(self.sysids)]
         self._by_sysid = {v.sysid: v for v in self.vehicles}
         self._transports: dict[str, Transport] = {}
-        self._poller = select.poll()  # the UDP sockets: one non-blocking check per poll for all of them
-        self._fds: dict[int, Transport] = {}
         self._encoders: dict[tuple[int, str], mavlink2.MAVLink] = {}  # per (vehicle, link): its seq and signing
         self._frames: deque[Frame] | None = deque(maxlen=record_limit) if record_frames else None
         self.counters = {"frames_overflow": 0, "setpoints_rejected": 0, "splits_rejected": 0, "commands": 0,
@@ -142,10 +140,6 @@ class Fleet:
     # ------------------------------------------------------------ set-up
     def _add_transport(self, tr: Transport, rates: dict[str, float]) -> None:
         self._transports[tr.name] = tr
-        fd = tr.fileno()
-        if fd is not None:
-            self._poller.register(fd, select.POLLIN)
-            self._fds[fd] = tr
         now = self._link_now(tr.name)
         for v in self.vehicles:
             v.streams.add_link(tr.name, rates, now)
@@ -258,12 +252,8 @@ class Fleet:
     def poll(self) -> None:
         """Non-blocking: read and dispatch every link, update modes, send due telemetry and heartbeats."""
         wall = self._clock()
-        # one poll(2) for every socket, then read only those with data (or a pending error)
-        ready = {fd for fd, _ in self._poller.poll(0)} if self._fds else ()
         for tr in self._transports.values():
-            fd = tr.fileno()
-            if fd is None or fd in ready:
-                self._feed(tr, tr.recv())
+            self._feed(tr, tr.recv())
         for v in self.vehicles:
             v.update()
         self._send_events(wall)

@@ -64,7 +64,6 @@ class Mode(Enum):
 
 _PX4_NAMES = {Mode.HOLD: "AUTO.LOITER", Mode.TAKEOFF: "AUTO.TAKEOFF", Mode.LAND: "AUTO.LAND",
               Mode.RTL: "AUTO.RTL", Mode.OFFBOARD: "OFFBOARD"}
-PX4_NAMES = _PX4_NAMES  # Mode -> PX4's mode name (``Mode.px4_name``)
 _AUTO_SUBS = {SUB_AUTO_LOITER: Mode.HOLD, SUB_AUTO_TAKEOFF: Mode.TAKEOFF, SUB_AUTO_LAND: Mode.LAND,
               SUB_AUTO_RTL: Mode.RTL}
 

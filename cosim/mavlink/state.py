@@ -49,7 +49,7 @@ class FleetState:
         self.pos = self.home.copy()
         self.vel = np.zeros((self.n, 3))
         self.battery = np.ones(self.n)
-        self._voltage: np.ndarray | None = None
+        self.voltage = default_voltage(self.battery)  # V
         self._ground_z = self.home[:, 2].copy()
         self._ground_fn: GroundFn | None = None
         self.heading = np.zeros(self.n)  # compass (NED yaw), rad
@@ -75,7 +75,8 @@ class FleetState:
         if self.have_state and t_sim_s > self.t_sim:
             self.dt_last = float(t_sim_s) - self.t_sim
         self.t_sim = float(t_sim_s)
-        self.pos, self.vel, self.battery, self.heading, self._voltage = pos, vel, bat, heading, voltage
+        self.pos, self.vel, self.battery, self.heading = pos, vel, bat, heading
+        self.voltage = default_voltage(bat) if voltage is None else voltage
         if callable(ground_z_m):
             self._ground_fn = ground_z_m
         elif ground is not None:
@@ -94,13 +95,6 @@ class FleetState:
                 raise ValueError("publish_state: non-finite ground_z_m (from its ground function)")
             self._ground_z, self._ground_fn = z, None
         return self._ground_z
-
-    @property
-    def voltage(self) -> np.ndarray:
-        """Battery voltage per UAV, V: the published one, else ``default_voltage(battery)``."""
-        if self._voltage is None:
-            self._voltage = default_voltage(self.battery)
-        return self._voltage
 
     def latlon(self) -> tuple[np.ndarray, np.ndarray]:
         """lat, lon (degrees) of every UAV, once per publish; a position far outside the projection's domain clips."""

@@ -48,11 +48,6 @@ class LinkStats:
     def as_dict(self) -> dict[str, int]:
         return {f.name: getattr(self, f.name) for f in fields(self)}
 
-    @property
-    def dropped(self) -> int:
-        return (self.malformed + self.bad_crc + self.truncated + self.unknown + self.unsigned
-                + self.bad_signature + self.overflow)
-
 
 class Parser:
     """A per-datagram MAVLink parser over pymavlink's common dialect (MAVLink 1 and 2 frames).
@@ -217,8 +212,6 @@ class InProcTransport:
     """A pair of in-process queues of datagrams, never lost, never reordered: the fleet's side (``recv``,
     ``send``) and its one client's side (``client_send``, ``client_recv``)."""
 
-    kind = "inproc"
-
     def __init__(self, name: str = "policy"):
         self.name = name
         self._to_fleet: deque[bytes] = deque()
@@ -249,9 +242,6 @@ class InProcTransport:
     def note_client(self, addr: Address | None, now: float) -> None:
         pass
 
-    def fileno(self) -> int | None:
-        return None
-
     def close(self) -> None:
         pass
 
@@ -262,8 +252,6 @@ class UdpTransport:
     Replies go to the address that sent the request; telemetry goes to every client heard from in the
     last ``CLIENT_TIMEOUT_S`` seconds, or, for ``udpout`` while no client is known, to the remote port.
     """
-
-    kind = "udp"
 
     def __init__(self, endpoint: Endpoint, *, signing: Signing | None = None, allow_remote: bool = False,
                  clock: Callable[[], float]):
@@ -327,9 +315,6 @@ class UdpTransport:
             self.stats.tx_frames += 1
         except OSError:  # nobody listening (ECONNREFUSED), buffer full: UDP drops, so do we
             self.stats.send_errors += 1
-
-    def fileno(self) -> int | None:
-        return self.sock.fileno()
 
     def close(self) -> None:
         self.sock.close()
