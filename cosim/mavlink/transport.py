@@ -11,7 +11,6 @@ import hashlib
 import ipaddress
 import socket
 from collections import deque
-from collections.abc import Callable
 from dataclasses import dataclass, fields
 
 from pymavlink.dialects.v20 import common as mavlink2
@@ -253,8 +252,7 @@ class UdpTransport:
     last ``CLIENT_TIMEOUT_S`` seconds, or, for ``udpout`` while no client is known, to the remote port.
     """
 
-    def __init__(self, endpoint: Endpoint, *, signing: Signing | None = None, allow_remote: bool = False,
-                 clock: Callable[[], float]):
+    def __init__(self, endpoint: Endpoint, *, signing: Signing | None = None, allow_remote: bool = False):
         if not endpoint.loopback_only and not allow_remote:
             raise CosimError(f"endpoint {endpoint} is not on loopback; allow remote MAVLink access explicitly",
                              field="mavlink.endpoints")
@@ -262,8 +260,6 @@ class UdpTransport:
         self.name = endpoint.name
         self.stats = LinkStats()
         self.parser = Parser(signing)
-        self.signing = signing
-        self._clock = clock
         self.clients: dict[Address, float] = {}
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
