@@ -140,7 +140,7 @@ class ReplayBuffer:
         self.m_area[k, :4] = entities["area"]["bounds"]
         self.m_area[k, 4:] = entities["area"]["altitude"]
 
-    def _entities(self, ids: np.ndarray) -> EntityBatch:
+    def entities(self, ids: np.ndarray) -> EntityBatch:
         """The snapshots ``ids`` as an :class:`EntityBatch`, padding trimmed to what the batch uses."""
         caps = self.caps
         assert caps is not None
@@ -203,8 +203,8 @@ class ReplayBuffer:
         next_feat = t(self.next_feat[idx]) if self.feat_dim else None
         ent = next_ent = None
         if self.caps is not None:
-            ent = self._entities(self.snap[idx])
-            next_ent = self._entities(self.next_snap[idx])
+            ent = self.entities(self.snap[idx])
+            next_ent = self.entities(self.next_snap[idx])
         return Batch(t(self.obs[idx]), t(self.act[idx]), t(self.r[idx]), t(self.r_hat[idx]), t(self.next_obs[idx]),
                      t(self.term[idx]), t(self.uav[idx]), feat, next_feat, ent, next_ent)
 

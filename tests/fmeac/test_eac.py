@@ -1,5 +1,5 @@
-"""The algorithm core: clipped double-Q targets, the actor loss variants, feature-model training rules,
-presets (EAC, OAC, SAC, TD3, DDPG) and determinism of the first losses."""
+"""The algorithm core: clipped double-Q targets, the actor loss variants (through ``EAC.update``),
+feature-model training rules, presets (EAC, OAC, SAC, TD3, DDPG) and determinism of the first losses."""
 
 from __future__ import annotations
 
@@ -88,8 +88,9 @@ def test_clipped_double_q_targets_on_a_tiny_case():
     batch = Batch(torch.zeros(B, OBS), torch.zeros(B, 3 + M), torch.tensor([1.0, 2.0]), torch.tensor([10.0, 20.0]),
                   torch.zeros(B, OBS), torch.tensor([0.0, 1.0]), torch.zeros(B, dtype=torch.long), None, None, None,
                   None)
-    fixed = torch.tensor([[3.0, 4.0], [5.0, 1.0], [7.0, 8.0], [6.0, 9.0]])  # Q'_P1, Q'_P2, Q'_S1, Q'_S2 (E, B)
-    a.q = lambda *args, **kw: fixed  # type: ignore[method-assign]
+    with torch.no_grad():  # target critics that answer Q'_P1, Q'_P2, Q'_S1, Q'_S2 = 3, 5, 7, 6 everywhere
+        a.critic_target.out.weight.zero_()
+        a.critic_target.out.bias.copy_(torch.tensor([3.0, 5.0, 7.0, 6.0]).view(4, 1, 1))
     y = a.targets(batch, torch.zeros(B, 0))
     # y_P = r + gamma (1 - d) min(Q'_P1, Q'_P2); y_S likewise with r_hat
     torch.testing.assert_close(y, torch.tensor([[1 + 0.5 * 3.0, 2.0], [10 + 0.5 * 6.0, 20.0]]))
@@ -100,47 +101,74 @@ def test_clipped_double_q_targets_on_a_tiny_case():
     assert torch.allclose(y_soft[0, 1], y[0, 1])  # terminal: no bootstrap, no entropy
 
 
-def test_actor_loss_uses_q_p1_plus_q_s1_or_the_min():
+def _update_against_hand_loss(cfg, q_pi_of):
+    """Run ``EAC.update`` once; return (reported actor loss, actor gradients after update(), the same two for
+    J_pi = E[alpha log pi - q_pi] computed by hand on a copy taken before the update: the same policy sample,
+    the critics as update() leaves them (they step before the actor), alpha before its own step)."""
     torch.manual_seed(0)
-    for how in ("first", "min"):
-        a = EAC(_small("nfm-eac", actor_q=how), SPEC, NoFeatures())
-        q = torch.tensor([[1.0], [0.0], [5.0], [7.0]])
-        torch.testing.assert_close(a.pick(q, how).sum(0), torch.tensor([6.0 if how == "first" else 5.0]))
+    a = EAC(cfg, SPEC, NoFeatures())
+    batch = _buffer(a.features).sample(32)
+    ref = copy.deepcopy(a)
+    ref.generator.set_state(a.generator.get_state())
+    stats = a.update(batch)
+    ref.critic.load_state_dict(a.critic.state_dict())
+    f = torch.zeros(32, 0)
+    _, a_pi, logp = ref.policy(batch.obs, f, batch.uav)
+    names = ref.critic_names()
+
+    def q(action, name):
+        return ref.q(batch.obs, action, f, batch.uav)[names.index(name)]
+
+    loss = (ref.log_alpha.detach().exp() * logp - q_pi_of(q, a_pi, ref.n_gauss)).mean()
+    loss.backward()
+    got = [p.grad for p in a.actor.parameters()]
+    want = [p.grad for p in ref.actor.parameters()]
+    assert all(g is not None for g in got + want)
+    return stats["loss/actor"], got, float(loss.detach()), want
+
+
+def _paper(q, a_pi, g):  # eq. 6: Q_P1 + Q_S1
+    return q(a_pi, "qp1") + q(a_pi, "qs1")
+
+
+def _min_of_pairs(q, a_pi, g):
+    return torch.minimum(q(a_pi, "qp1"), q(a_pi, "qp2")) + torch.minimum(q(a_pi, "qs1"), q(a_pi, "qs2"))
+
+
+def _per_task(q, a_pi, g):  # velocity <- Q_P, split <- Q_S (the other head's output detached)
+    a_p = torch.cat([a_pi[:, :g], a_pi[:, g:].detach()], -1)
+    a_s = torch.cat([a_pi[:, :g].detach(), a_pi[:, g:]], -1)
+    return q(a_p, "qp1") + q(a_s, "qs1")
+
+
+@pytest.mark.parametrize(("overrides", "rule", "other"), [
+    ({}, _paper, _min_of_pairs),
+    ({"actor_q": "min"}, _min_of_pairs, _paper),
+    ({"actor_grad": "per-task"}, _per_task, _paper),
+])
+def test_update_steps_the_actor_on_the_papers_loss(overrides, rule, other):
+    """update() reports and back-propagates J_pi = E[alpha log pi - (Q_P1 + Q_S1)] (eq. 6; or the min of each
+    pair, or the per-task routing), with the critics it has just stepped and the alpha before its step; the
+    gradient it leaves on the actor is that of the hand-computed loss, and not that of another rule."""
+    cfg = _small("nfm-eac", alpha_init=0.3, **overrides)
+    loss, got, want_loss, want = _update_against_hand_loss(cfg, rule)
+    assert loss == pytest.approx(want_loss, rel=1e-6, abs=1e-7)
+    for g, w in zip(got, want, strict=True):
+        torch.testing.assert_close(g, w, rtol=1e-5, atol=1e-7)
+    _, _, _, other_grads = _update_against_hand_loss(cfg, other)
+    assert any(not torch.allclose(g, w, rtol=1e-5, atol=1e-7) for g, w in zip(got, other_grads, strict=True))
+
+
+def test_actor_loss_options_are_checked():
     with pytest.raises(CosimError):
         preset("nfm-eac", actor_q="mean")
     with pytest.raises(CosimError):
         preset("nope")
-    assert set(ALGOS) >= {"pan-eac", "gnn-eac", "nfm-eac", "pan-oac", "gnn-oac", "sac"}
-
-
-def test_per_task_actor_gradients_route_q_p_to_the_velocity_and_q_s_to_the_split():
-    torch.manual_seed(0)
-    a = EAC(_small("nfm-eac", actor_grad="per-task"), SPEC, NoFeatures())
-    batch = _buffer(a.features).sample(32)
-    f = torch.zeros(32, 0)
-
-    def grads(q_of):  # d(-q)/d(velocity head, split head) for the actor's action
-        a.actor.zero_grad(set_to_none=True)
-        _, a_pi, _ = a.policy(batch.obs, f, batch.uav, deterministic=True)
-        (-q_of(a_pi).mean()).backward()
-        return a.actor.mu.weight.grad.clone(), a.actor.split.weight.grad.clone()
-
-    def member(i):
-        return lambda a_pi: a.q(batch.obs, a_pi, f, batch.uav, detach=True, members=torch.tensor([i]))[0]
-
-    mu_pt, split_pt = grads(lambda a_pi: a._q_per_task(batch, a_pi, f))
-    mu_p, _ = grads(member(0))  # Q_P1 alone
-    _, split_s = grads(member(2))  # Q_S1 alone
-    mu_joint, split_joint = grads(lambda a_pi: member(0)(a_pi) + member(2)(a_pi))
-    torch.testing.assert_close(mu_pt, mu_p)
-    torch.testing.assert_close(split_pt, split_s)
-    assert not torch.allclose(mu_joint, mu_p) and not torch.allclose(split_joint, split_s)
-    stats = a.update(batch)
-    assert np.isfinite(stats["loss/actor"])
     with pytest.raises(CosimError):
         preset("sac", actor_grad="per-task")  # one critic group: nothing to route
     with pytest.raises(CosimError):
         preset("nfm-eac", actor_grad="both")
+    assert set(ALGOS) >= {"pan-eac", "gnn-eac", "nfm-eac", "pan-oac", "gnn-oac", "sac"}
 
 
 def test_gnn_trains_with_the_rl_losses_and_pan_stays_frozen():

@@ -147,7 +147,7 @@ def test_buffer_snapshots_rebuild_the_same_entities_and_features():
         buf.add(np.zeros((3, 4)), np.zeros((3, 2)), np.zeros(3), np.zeros(3), np.zeros((3, 4)), np.zeros(3),
                 np.arange(3), snap=i, next_snap=i)
     m = GNNFeatures(dim=4, hidden=8)
-    stored = buf._entities(np.array(ids))
+    stored = buf.entities(np.array(ids))
     direct = entity_batch(ents)
     snap, uav = torch.tensor([0, 1, 2, 2]), torch.tensor([0, 1, 2, 0])
     torch.testing.assert_close(m(stored, snap, uav), m(direct, snap, uav), rtol=1e-5, atol=1e-5)

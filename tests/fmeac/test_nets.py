@@ -27,13 +27,13 @@ def test_masked_softmax_sums_to_epsilon_over_connected_slots():
 
 
 def test_masked_softmax_matches_the_env_split():
-    from cosim.envs.urban import _masked_softmax
+    from cosim.envs.urban.actions import power_split
 
     rng = np.random.default_rng(1)
     a = rng.uniform(-1, 1, (8, 5))
     mask = rng.random((8, 5)) < 0.6
     ours = masked_softmax(torch.tensor(3.0 * a), torch.tensor(mask, dtype=torch.float32), total=0.5).numpy()
-    env = _masked_softmax(np.where(mask, 3.0 * a, -np.inf)) * 0.5
+    env = power_split(a, mask, logit_scale=3.0, epsilon=0.5)
     np.testing.assert_allclose(ours, env, atol=1e-6)
 
 
