@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 
 import pytest
 
 from cosim import __version__
-from cosim.cli import build_parser, main
+from cosim.cli import main
 from tests.conftest import SCENARIO_TOML, write_tiny_scenario
 
 
@@ -24,24 +25,23 @@ def test_version_and_help():
     assert r.returncode == 0 and "run" in r.stdout and "scenario" in r.stdout
 
 
-def _verbs(parser, prefix=()):
-    import argparse
-
-    for action in parser._actions:
-        if isinstance(action, argparse._SubParsersAction):
-            for name, sub in action.choices.items():
-                yield (*prefix, name)
-                yield from _verbs(sub, (*prefix, name))
+def _verbs(capsys, prefix: tuple[str, ...] = ()):
+    """Every verb below ``prefix``, read from the help a user sees: sub-verbs are the 4-space indented entries
+    under a subcommand's metavar (VERB, ACTION, KIND). Each help exits 0 and names its verb in the usage."""
+    with pytest.raises(SystemExit) as info:
+        main([*prefix, "--help"])
+    assert info.value.code == 0
+    out = capsys.readouterr().out
+    assert out.startswith("usage: " + " ".join(("cosim", *prefix)))
+    for name in re.findall(r"^    ([a-z][\w-]*)(?:  |$)", out, flags=re.M):
+        yield (*prefix, name)
+        yield from _verbs(capsys, (*prefix, name))
 
 
 def test_every_verb_has_help(capsys):
-    verbs = list(_verbs(build_parser()))
-    assert ("run",) in verbs and ("scenario", "check") in verbs
-    for verb in verbs:
-        with pytest.raises(SystemExit) as info:
-            main([*verb, "--help"])
-        assert info.value.code == 0
-        assert "usage: cosim " + " ".join(verb) in capsys.readouterr().out
+    verbs = list(_verbs(capsys))
+    assert ("run",) in verbs and ("scenario", "check") in verbs and ("scenario", "build", "bundled") in verbs
+    assert ("record", "recover") in verbs and ("train-features",) in verbs
 
 
 def test_scenario_check_summarises(tiny_scenario):
