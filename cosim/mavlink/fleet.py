@@ -131,8 +131,7 @@ class Fleet:
                 e = ep if isinstance(ep, Endpoint) else Endpoint.parse(ep)
                 if e.name in self._transports or e.name == POLICY_TRANSPORT:
                     raise CosimError(f"duplicate MAVLink endpoint name {e.name!r}", field="mavlink.endpoints")
-                self._add_transport(UdpTransport(e, signing=signing, allow_remote=allow_remote),
-                                    udp_rates)
+                self._add_transport(UdpTransport(e, signing=signing, allow_remote=allow_remote), udp_rates)
         except BaseException:
             self.close()
             raise
