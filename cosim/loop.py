@@ -196,24 +196,11 @@ class CoSimulation:
             self.close()  # no writer process, socket or SUMO left behind
             raise
         self.tick = 0
-        self._ids: dict[str, int] = {}
-        self._pd_key: tuple | None = None  # (slot ids, mask bytes, n_gd, (slots, record ids, device map)) of last tick
-        self._dev_base: tuple[tuple[int, int], np.ndarray] | None = None  # ((n_gd, n_slots), the map's start)
-        # ((modes, alive, outcomes), the record's modes array, the same as a list) of last tick
-        self._modes_key: tuple = (None, None, None)
-        from cosim.mavlink.fleet import FrameBatch
+        self._ids: dict[str, int] = {}  # SUMO person id -> record id (first seen, first numbered)
+        self._last_tick = None  # the last tick's TickRecord (``last_record``)
         from cosim.record import TickRecord
-        from cosim.record.gather import GatherPacker
-        from cosim.record.sink import unpack_tick
-        from cosim.record.types import MAVLINK_FROM_UAV, MAVLINK_TO_UAV
 
-        # (imported once: these are used every tick)
-        self._tick_record_cls, self._unpack_tick = TickRecord, unpack_tick
-        self._frame_batch_cls, self._topic_to_uav, self._topic_from_uav = FrameBatch, MAVLINK_TO_UAV, MAVLINK_FROM_UAV
-        self._gather = GatherPacker()
-        #: the last tick packed, (t_s, step, modes, layout, buffer); ``last_record`` unpacks it when read
-        self._packed: tuple | None = None
-        self._last_record = None
+        self._tick_record_cls = TickRecord  # (imported once: used every tick)
 
     # -- set-up ---------------------------------------------------------------------------------
     def _engage(self) -> None:
@@ -288,113 +275,55 @@ class CoSimulation:
         self.obs, rewards, _, _, infos = env.apply(cmds.vel_enu, cmds.power_split)
         soc = env.uav_soc  # (``energy.soc`` as the step computed it: once for the fleet and the record)
         self._publish(soc)  # its telemetry goes out with the next tick's poll (or while pacing)
-        # the tick's record packed from the env's arrays in one pass (``tick_record``'s, unpacked)
-        self._packed = packed = self._pack_tick(action, rewards, infos, cmds, soc)
-        self._last_record = None
-        if self.recorder is not None:  # with the tick's MAVLink frames, in one hand-off
-            self.recorder.write_packed_tick(*packed, self._frame_datagrams(self.fleet.drain_frame_log()))
-        else:
-            self.fleet.drain_frame_log()
+        self._last_tick = record = self.tick_record(action, rewards, infos, cmds)
+        frames = self.fleet.drain_frames()
+        if self.recorder is not None:  # with the tick's MAVLink frames ("in": to the vehicles)
+            self.recorder.write_tick(record, [("to_uav" if f.direction == "in" else "from_uav", f.sysid, f.data)
+                                              for f in frames])
         self.tick += 1
         return bool(env.agents)
 
-    def _frame_datagrams(self, log: list) -> list[tuple[str, tuple[int, ...], bytes, tuple[int, ...]]]:
-        """The fleet's frame log (``Frame``s, ``FrameBatch``es) as ``Recorder.write_packed_tick`` takes it: per
-        record (topic, the frames' sysids, the frames, their end offsets)."""
-        batch, to_uav, from_uav = self._frame_batch_cls, self._topic_to_uav, self._topic_from_uav
-        return [(to_uav if rec.direction == "in" else from_uav, rec.sysids, rec.data, rec.ends)
-                if rec.__class__ is batch else
-                (to_uav if rec.direction == "in" else from_uav, (rec.sysid,), rec.data, (len(rec.data),))
-                for rec in log]
-
     @property
     def last_record(self):
-        """The :class:`cosim.record.TickRecord` of the last tick, as recorded (canonical dtypes, read-only arrays);
-        None before the first tick."""
-        if self._last_record is None and self._packed is not None:
-            t_s, step, modes, layout, buf = self._packed
-            self._last_record = self._unpack_tick((t_s, step, modes, layout), buf)
-        return self._last_record
+        """The :class:`cosim.record.TickRecord` of the last tick, as recorded (normalized); None before the first
+        tick."""
+        return None if self._last_tick is None else self._last_tick.normalized()
 
-    def tick_record(self, action: np.ndarray, rewards: dict, infos: dict, cmds, *, soc: np.ndarray | None = None):
-        """The :class:`cosim.record.TickRecord` of the tick just simulated (``soc``: ``env.energy.soc``, if known),
-        built field by field: the reference for what ``step`` packs (``_pack_tick``)."""
+    def tick_record(self, action: np.ndarray, rewards: dict, infos: dict, cmds):
+        """The :class:`cosim.record.TickRecord` of the tick just simulated: the env's state, the present
+        pedestrians, each link slot's device as the record numbers it, the policy's ``action``, the rewards, the
+        vehicles' modes (``cmds``, the fleet's commands; a finished UAV's outcome instead)."""
         env = self.env
-        tick = env.radio_tick
+        radio = env.radio_tick
         pds = env.pedestrians
-        slots, ids, dev_map, r, r_hat, modes, _ = self._record_parts(rewards, infos, cmds)
-        cm = tick.connected_mask
+        gd = env.current.gd_xyz
+        g = len(gd)
+        slots, ids = self._pd_ids(pds.ids, pds.mask)
         # the radio model's device index (GDs, then PD slots) -> the record's (GDs, then the present PDs in order);
-        # dev_map[-1] is -1, for the unused slots
-        link_dev = dev_map[np.where(cm, tick.connected, -1)]
-        return self._tick_record_cls(
-            t_s=env.t_s, step=self.tick, uav_pos=env.pos, uav_vel=env.vel,
-            uav_battery_frac=env.energy.soc if soc is None else soc, uav_energy_j=env.energy.ec_j, uav_mode=modes,
-            pd_xyz=pds.xyz[slots], pd_ids=ids, gd_xyz=env.current.gd_xyz, serving_antenna=tick.serving,
-            sinr_ub_db=tick.sinr_ub_db, link_dev=link_dev, link_mask=cm, link_capacity_bps=tick.capacity_bps,
-            power_split=tick.split, action=action, r=r, r_hat=r_hat, qos=np.add.reduce(tick.qos, axis=1))
-
-    def _pack_tick(self, action: np.ndarray, rewards: dict, infos: dict, cmds, soc: np.ndarray) -> tuple:
-        """``tick_record``'s record packed for ``Recorder.write_packed_tick`` (``GatherPacker``: the gathers, the
-        canonical dtypes and the layout in one compiled pass): (t_s, step, modes, layout, buffer)."""
-        env = self.env
-        tick = env.radio_tick
-        slots, ids, dev_map, r, r_hat, _, modes = self._record_parts(rewards, infos, cmds)
-        layout, buf = self._gather.pack(
-            env.pos, env.vel, soc, env.uav_ec_j, env.pedestrians.xyz, slots, ids, env.current.gd_xyz, tick.serving,
-            tick.sinr_ub_db, tick.connected, tick.connected_mask, dev_map, tick.capacity_bps, tick.split, action, r,
-            r_hat, np.add.reduce(tick.qos, axis=1))
-        return env.t_s, self.tick, modes, layout, buf
-
-    def _record_parts(self, rewards: dict, infos: dict, cmds) -> tuple:
-        """What a tick's record takes besides the env's arrays: (present PD slots, their record ids, the device map,
-        r, r_hat, the modes as an array, the same as a list). What changes only with the pedestrian slots or the
-        modes is kept from the tick before while those do not change."""
-        env = self.env
-        pds = env.pedestrians
-        slots, ids, dev_map = self._pd_ids(pds.ids, pds.mask, len(env.current.gd_xyz))
+        # -1 for absent PDs and at index -1 (the unused slots)
+        dev_map = np.full(g + len(pds.mask) + 1, -1, np.int64)
+        dev_map[:g] = np.arange(g)
+        dev_map[g + slots] = np.arange(g, g + len(slots))
+        n = env.n_uav
+        r, r_hat = np.zeros(n), np.zeros(n)
         index = env.agent_index
-        r, r_hat = np.zeros((2, env.n_uav))
         for a, v in rewards.items():
-            i = index[a]
-            r[i] = v
-            r_hat[i] = infos[a]["reward_secondary"]
-        alive = env.alive.tolist()
-        outcome = env.metrics.outcome
-        key = (cmds.mode, alive, outcome)
-        last_key, modes, names = self._modes_key
-        if key != last_key:
-            names = [m if alive[i] else outcome[i].upper() for i, m in enumerate(cmds.mode)]
-            modes = np.array(names, dtype=object)
-            modes.flags.writeable = False  # shared by the records of the ticks until a mode changes
-            self._modes_key = ((cmds.mode, alive, list(outcome)), modes, names)  # (the modes: a tuple)
-        return slots, ids, dev_map, r, r_hat, modes, names
+            r[index[a]], r_hat[index[a]] = v, infos[a]["reward_secondary"]
+        alive, outcome = env.alive.tolist(), env.metrics.outcome
+        modes = np.array([m if alive[i] else outcome[i].upper() for i, m in enumerate(cmds.mode)], dtype=object)
+        cm = radio.connected_mask
+        return self._tick_record_cls(
+            t_s=env.t_s, step=self.tick, uav_pos=env.pos, uav_vel=env.vel, uav_battery_frac=env.uav_soc,
+            uav_energy_j=env.uav_ec_j, uav_mode=modes, pd_xyz=pds.xyz[slots], pd_ids=ids, gd_xyz=gd,
+            serving_antenna=radio.serving, sinr_ub_db=radio.sinr_ub_db,
+            link_dev=dev_map[np.where(cm, radio.connected, -1)], link_mask=cm, link_capacity_bps=radio.capacity_bps,
+            power_split=radio.split, action=action, r=r, r_hat=r_hat, qos=np.add.reduce(radio.qos, axis=1))
 
-    def _pd_ids(self, slot_ids: list, mask: np.ndarray, n_gd: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(present PD slots, their record ids, the device map) of this tick; the same arrays as last tick's when
-        the slots did not change (most ticks). Record ids are stable (first seen, first numbered), in slot order;
-        the device map takes the radio model's device index (GDs, then PD slots) to the record's (GDs, then the
-        present PDs), with -1 for absent PDs and at index -1."""
-        key = self._pd_key
-        mask_bytes = mask.tobytes()
-        if key is not None and key[0] == slot_ids and key[1] == mask_bytes and key[2] == n_gd:
-            return key[3]
-        slots = np.nonzero(mask)[0]
+    def _pd_ids(self, slot_ids: list, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(present PD slots, their record ids): stable ids (first seen, first numbered), in slot order."""
+        slots = np.flatnonzero(mask)
         known = self._ids
-        ids = np.array([known.setdefault(slot_ids[s], len(known)) for s in slots.tolist()], np.int64)
-        dev_map = self._dev_map_base(n_gd, len(mask)).copy()
-        dev_map[n_gd + slots] = np.arange(n_gd, n_gd + len(slots))
-        for a in (slots, ids, dev_map):
-            a.flags.writeable = False  # shared by the records of the ticks until the slots change
-        self._pd_key = (list(slot_ids), mask_bytes, n_gd, (slots, ids, dev_map))
-        return slots, ids, dev_map
-
-    def _dev_map_base(self, n_gd: int, n_slots: int) -> np.ndarray:
-        """GD g -> g, PD slots -> -1 (not present), then one more -1 (index -1): the start of a device map."""
-        if self._dev_base is None or self._dev_base[0] != (n_gd, n_slots):
-            self._dev_base = ((n_gd, n_slots), np.concatenate([np.arange(n_gd, dtype=np.int64),
-                                                               np.full(n_slots + 1, -1, np.int64)]))
-        return self._dev_base[1]
+        return slots, np.array([known.setdefault(slot_ids[s], len(known)) for s in slots.tolist()], np.int64)
 
     def run(self, on_tick: Callable[[CoSimulation], None] | None = None) -> RunSummary:
         """Run until the episode ends or ``cfg.ticks``; pace to ``cfg.realtime`` if set."""

@@ -9,12 +9,9 @@ operations, applied in order to one
 
 - ``("init", kwargs)`` first (followed by a flush the recorder waits for): frame origin, static scene,
   metadata, attachments, compression, chunk size, ...
-- ``("tick", ns, meta, nbytes)`` (``sink.pack_tick``: its arrays are the next ``nbytes`` of the message's raw
-  bytes, so a message may carry several ticks in order; without ``nbytes``, the rest of them; the meta's layout is
-  None when it is the previous tick's),
-  ``("mav", ns, t_s, topic, sysid, raw)``, ``("mavs", ns, t_s, [(topic, sysid, raw), ...])`` (frames of one time),
-  ``("mavd", ns, t_s, [(topic, (sysid, ...), data, (end, ...)), ...])`` (datagrams of frames of one time),
-  ``("log", ns, text, level, name)``
+- ``("tick", ns, meta, nbytes)`` (:func:`pack_tick`: its arrays are the next ``nbytes`` of the message's raw
+  bytes, so a message may carry several ticks in order), ``("mav", ns, t_s, [(topic, sysid, raw), ...])``
+  (MAVLink frames of one time), ``("log", ns, text, level, name)``
 - ``("flush", token)``: close the chunk and flush the file; answered ``("ack", token)`` unless token is None
 - ``("mirror", on)``: from now on also send every message back, ``("mirror", [(topic, ns, payload), ...])``
   after each batch (the live Foxglove server runs in the recorder's process)
@@ -31,6 +28,7 @@ whose handlers finish the file through ``close``.
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import pickle
 import signal
@@ -38,12 +36,13 @@ import struct
 import sys
 import time
 import traceback
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any, BinaryIO
 
 import numpy as np
 
-from cosim.record.sink import FileSink, unpack_tick
+from cosim.record.sink import FileSink
+from cosim.record.types import ARRAY_FIELDS, TickRecord, field_shapes
 from cosim.world.geo import GeoFrame
 
 _HEAD = struct.Struct("<II")  # pickle length, raw length
@@ -53,14 +52,12 @@ POLL_S = 0.01
 NICE = int(os.environ.get("COSIM_RECORD_NICE", "10"))
 
 
-def send(fd: int, obj: Any, buffers: Sequence[Any] = (), raw_len: int | None = None) -> None:
-    """One message: the lengths, ``obj`` pickled, then ``buffers`` (bytes-like, C-contiguous) as they are, in one
-    ``writev`` when the pipe takes it all (blocking until it does). ``raw_len``: the buffers' total length, if
-    the caller knows it."""
+def send(fd: int, obj: Any, buffers: Sequence[bytes] = ()) -> None:
+    """One message: the lengths, ``obj`` pickled, then ``buffers`` back to back, in one ``writev`` when the pipe
+    takes it all (blocking until it does)."""
     data = pickle.dumps(obj, protocol=5)
-    raw = (raw_len if raw_len is not None
-           else sum(b.nbytes if isinstance(b, np.ndarray | memoryview) else len(b) for b in buffers))
-    parts = [_HEAD.pack(len(data), raw), data, *buffers]  # writev takes the arrays' buffers as they are
+    raw = sum(map(len, buffers))
+    parts = [_HEAD.pack(len(data), raw), data, *buffers]
     done = os.writev(fd, parts)
     total = _HEAD.size + len(data) + raw
     if done < total:  # a partial write (full pipe, signal): write the rest
@@ -93,28 +90,64 @@ def receive(fd: int) -> tuple[Any, bytes] | None:
     return pickle.loads(data[:n]), data[n:]
 
 
-class _Server:
-    def __init__(self, out: int, file: BinaryIO):
-        self.out: int | None = out
+#: the order a tick's arrays go in: the 8-byte fields first, then the bool mask (every array stays aligned)
+_WIRE = tuple(sorted(ARRAY_FIELDS, key=lambda f: -f[1].itemsize))
+
+
+def pack_tick(tk: TickRecord) -> tuple[tuple, bytes]:
+    """A normalized tick as (meta, raw): meta = (t_s, step, modes, (n, k, g, m, a)) to pickle, raw = the arrays'
+    bytes back to back (a copy: the caller may reuse its arrays)."""
+    arrays = [getattr(tk, name) for name, _, _ in _WIRE]
+    dims = (len(tk.uav_pos), len(tk.pd_ids), len(tk.gd_xyz), tk.link_dev.shape[1], tk.action.shape[1])
+    return (tk.t_s, tk.step, tk.uav_mode.tolist(), dims), b"".join([a.tobytes() for a in arrays])
+
+
+def unpack_tick(meta: tuple, raw: bytes | memoryview) -> TickRecord:
+    """The tick :func:`pack_tick` packed; its arrays are views of ``raw``."""
+    t_s, step, modes, dims = meta
+    shapes = dict(zip((f[0] for f in ARRAY_FIELDS), field_shapes(*dims), strict=True))
+    arrays = {}
+    at = 0
+    for name, dtype, _ in _WIRE:
+        shape = shapes[name]
+        count = math.prod(shape)
+        arrays[name] = np.frombuffer(raw, dtype, count, at).reshape(shape)
+        at += count * dtype.itemsize
+    mode = np.empty(len(modes), dtype=object)
+    mode[:] = modes
+    return TickRecord(t_s=t_s, step=step, uav_mode=mode, **arrays)
+
+
+class Applier:
+    """Applies the recorder's operations, in order, to one :class:`FileSink` on ``file`` (the writer process's, or the
+    inline writer's in the recorder's own process), and answers through ``reply``."""
+
+    def __init__(self, file: BinaryIO, reply: Callable[[tuple], None]):
         self.file: BinaryIO | None = file
+        self.reply = reply
         self.sink: FileSink | None = None
         self.failed = False
         self.mirrored: list[tuple[str, int, bytes]] | None = None
-        self.layout: tuple | None = None  # the last tick's (a tick whose meta has None instead has this one)
-
-    def reply(self, msg: tuple) -> None:
-        if self.out is None:
-            return
-        try:
-            send(self.out, msg)
-        except OSError:  # the recorder's process is gone (broken pipe): keep writing what it sent
-            self.out = None
 
     def fail(self) -> None:
         self.failed = True
         self.reply(("error", traceback.format_exc()))
 
-    def apply(self, op: tuple, raw: bytes | memoryview) -> bool:
+    def apply_batch(self, batch: list[tuple], raw: memoryview) -> bool:
+        """Apply one message's operations (``raw``: its ticks' arrays, in order); False once the file is closed."""
+        cursor = 0
+        for op in batch:
+            part = raw
+            if op[0] == "tick":
+                part, cursor = raw[cursor:cursor + op[3]], cursor + op[3]
+            if not self.apply(op, part):
+                return False
+        if self.mirrored:
+            self.reply(("mirror", self.mirrored))
+            self.mirrored = []
+        return True
+
+    def apply(self, op: tuple, raw: memoryview) -> bool:
         """Apply one operation (``raw``: a tick's arrays); False once the file is closed."""
         kind = op[0]
         if kind == "close":
@@ -129,21 +162,11 @@ class _Server:
             if op[1] is not None:
                 self.reply(("ack", op[1]))
             return True
-        if kind == "tick":
-            meta = op[2]
-            if meta[3] is None:  # the layout of the tick before
-                meta = (*meta[:3], self.layout)
-            else:
-                self.layout = meta[3]
         if self.failed:
             return True
         try:
             if kind == "tick":
-                self.sink.tick(unpack_tick(meta, raw), op[1])  # type: ignore[union-attr]
-            elif kind == "mavs":
-                self.sink.mavlink_frames(*op[1:])  # type: ignore[union-attr]
-            elif kind == "mavd":
-                self.sink.mavlink_datagrams(*op[1:])  # type: ignore[union-attr]
+                self.sink.tick(unpack_tick(op[2], raw), op[1])  # type: ignore[union-attr]
             elif kind == "mav":
                 self.sink.mavlink(*op[1:])  # type: ignore[union-attr]
             elif kind == "log":
@@ -156,7 +179,7 @@ class _Server:
             elif kind == "mirror":
                 self.mirrored = mirrored = [] if op[1] else None
                 self.sink.mirror = (  # type: ignore[union-attr]
-                    None if mirrored is None else lambda topic, ns, data: mirrored.append((topic, ns, data)))
+                    None if mirrored is None else lambda topic, ns, data: self.mirrored.append((topic, ns, data)))
             else:
                 raise ValueError(f"unknown recorder operation {kind!r}")
         except Exception:  # noqa: BLE001 - reported to the recorder
@@ -166,15 +189,12 @@ class _Server:
     def close(self) -> None:
         try:
             if self.sink is not None:
-                if self.failed:  # best effort: a readable file up to the failure
-                    try:
-                        self.sink.finish()
-                    except Exception:  # noqa: BLE001
+                try:
+                    self.sink.finish()
+                except Exception:  # noqa: BLE001 - reported to the recorder
+                    if self.failed:  # best effort: a readable file up to the failure
                         self.sink.file.close()
-                else:
-                    try:
-                        self.sink.finish()
-                    except Exception:  # noqa: BLE001 - reported to the recorder
+                    else:
                         self.fail()
             elif self.file is not None:
                 self.file.close()
@@ -182,50 +202,42 @@ class _Server:
             self.sink = None
             self.reply(("closed",))
 
-    def run(self, fd_in: int) -> None:
-        """Apply batches as they come; at end of input, keep what was received. The input is polled every
-        ``POLL_S`` rather than waited on, so a hand-off never has to wake this process (on a VM, waking an
-        idle CPU costs the sender more than the write itself)."""
-        os.set_blocking(fd_in, False)
-        buf = bytearray()
-        eof = False
-        while not eof:
-            got = False
-            while True:
-                try:
-                    chunk = os.read(fd_in, 1 << 20)
-                except BlockingIOError:
-                    break
-                if not chunk:
-                    eof = True
-                    break
-                buf += chunk
-                got = True
-            at = 0
-            while len(buf) - at >= _HEAD.size:
-                n, n_raw = _HEAD.unpack_from(buf, at)
-                first = at + _HEAD.size
-                if len(buf) - first < n + n_raw:
-                    break
-                batch = pickle.loads(bytes(buf[first:first + n]))
-                raw = memoryview(buf[first + n:first + n + n_raw])  # (of a bytearray: writable views for the ticks)
-                at = first + n + n_raw
-                cursor = 0  # the next tick's arrays in ``raw``
-                for op in batch:
-                    part = raw
-                    if op[0] == "tick":
-                        end = cursor + op[3] if len(op) > 3 else n_raw
-                        part, cursor = raw[cursor:end], end
-                    if not self.apply(op, part):
-                        return
-                if self.mirrored:
-                    self.reply(("mirror", self.mirrored))
-                    self.mirrored.clear()
-            del buf[:at]
-            if not got and not eof:
-                time.sleep(POLL_S)
-        if self.sink is not None:  # the recorder's process is gone: keep what it sent
-            self.sink.abandon()
+
+def serve(fd_in: int, applier: Applier) -> None:
+    """Apply messages as they come on ``fd_in``; at end of input, keep what was received. The input is polled every
+    ``POLL_S`` rather than waited on, so a hand-off never has to wake this process (on a VM, waking an idle CPU
+    costs the sender more than the write itself)."""
+    os.set_blocking(fd_in, False)
+    buf = bytearray()
+    eof = False
+    while not eof:
+        got = False
+        while True:
+            try:
+                chunk = os.read(fd_in, 1 << 20)
+            except BlockingIOError:
+                break
+            if not chunk:
+                eof = True
+                break
+            buf += chunk
+            got = True
+        at = 0
+        while len(buf) - at >= _HEAD.size:
+            n, n_raw = _HEAD.unpack_from(buf, at)
+            first = at + _HEAD.size
+            if len(buf) - first < n + n_raw:
+                break
+            batch = pickle.loads(bytes(buf[first:first + n]))
+            raw = memoryview(buf[first + n:first + n + n_raw])  # (a copy: ``buf`` moves on)
+            at = first + n + n_raw
+            if not applier.apply_batch(batch, raw):
+                return
+        del buf[:at]
+        if not got and not eof:
+            time.sleep(POLL_S)
+    if applier.sink is not None:  # the recorder's process is gone: keep what it sent
+        applier.sink.abandon()
 
 
 def _yield_to_the_simulation() -> None:
@@ -242,8 +254,17 @@ def main(argv: list[str]) -> None:
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     _yield_to_the_simulation()
     fd_in, fd_out, fd_file = (int(a) for a in argv[:3])
+    out: list[int] = [fd_out]
+
+    def reply(msg: tuple) -> None:
+        if out:
+            try:
+                send(out[0], msg)
+            except OSError:  # the recorder's process is gone (broken pipe): keep writing what it sent
+                out.clear()
+
     try:
-        _Server(fd_out, open(fd_file, "wb")).run(fd_in)  # noqa: SIM115 - the sink closes the file
+        serve(fd_in, Applier(open(fd_file, "wb"), reply))  # noqa: SIM115 - the sink closes the file
     finally:
         os.close(fd_out)
 

@@ -7,6 +7,7 @@ devices (GDs), ``m`` link slots per UAV and ``a`` action components.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, fields
 
 import numpy as np
@@ -54,13 +55,6 @@ def _f64(a: object, shape_tail: tuple[int, ...], name: str) -> np.ndarray:
     return arr
 
 
-def _i64(a: object, name: str) -> np.ndarray:
-    arr = np.ascontiguousarray(a, dtype=np.int64)
-    if arr.ndim != 1:
-        raise ValueError(f"{name}: expected shape (N,), got {arr.shape}")
-    return arr
-
-
 @dataclass
 class TickRecord:
     """One tick of the co-simulation, as recorded and as read back.
@@ -91,79 +85,47 @@ class TickRecord:
     qos: np.ndarray  # (n,) QoS of the UAV's devices
 
     def normalized(self) -> TickRecord:
-        """A copy with canonical dtypes (float64, int64, bool, str), shapes checked; raises ValueError."""
-        pos = _f64(self.uav_pos, (3,), "uav_pos")
-        n = pos.shape[0]
-        vel = _f64(self.uav_vel, (3,), "uav_vel")
-        link_dev = np.ascontiguousarray(self.link_dev, dtype=np.int64)
-        if link_dev.ndim != 2:
-            raise ValueError(f"link_dev: expected shape (n, m), got {link_dev.shape}")
-        m = link_dev.shape[1]
-        act = np.ascontiguousarray(self.action, dtype=np.float64)
-        if act.ndim == 1:
-            act = act.reshape(-1, 1)
-        if act.ndim != 2:
-            raise ValueError(f"action: expected shape (n, a), got {act.shape}")
-        out = TickRecord(
-            t_s=float(self.t_s), step=int(self.step), uav_pos=pos, uav_vel=vel,
-            uav_battery_frac=_f64(self.uav_battery_frac, (), "uav_battery_frac"),
-            uav_energy_j=_f64(self.uav_energy_j, (), "uav_energy_j"),
-            uav_mode=np.asarray([str(s) for s in np.asarray(self.uav_mode).reshape(-1)], dtype=object),
-            pd_xyz=_f64(np.reshape(self.pd_xyz, (-1, 3)) if np.size(self.pd_xyz) == 0 else self.pd_xyz, (3,),
-                        "pd_xyz"),
-            pd_ids=_i64(np.reshape(self.pd_ids, -1) if np.size(self.pd_ids) == 0 else self.pd_ids, "pd_ids"),
-            gd_xyz=_f64(np.reshape(self.gd_xyz, (-1, 3)) if np.size(self.gd_xyz) == 0 else self.gd_xyz, (3,),
-                        "gd_xyz"),
-            serving_antenna=_i64(self.serving_antenna, "serving_antenna"),
-            sinr_ub_db=_f64(self.sinr_ub_db, (), "sinr_ub_db"),
-            link_dev=link_dev,
-            link_mask=np.ascontiguousarray(self.link_mask, dtype=bool),
-            link_capacity_bps=_f64(self.link_capacity_bps, (m,), "link_capacity_bps"),
-            power_split=_f64(self.power_split, (m,), "power_split"),
-            action=act,
-            r=_f64(self.r, (), "r"), r_hat=_f64(self.r_hat, (), "r_hat"), qos=_f64(self.qos, (), "qos"),
-        )
-        if not np.isfinite(out.t_s) or out.t_s < 0:
+        """The canonical record: C-contiguous arrays of their field's dtype (``ARRAY_FIELDS``; arrays that have it
+        already are kept, not copied), a 1-D action as one column, empty point sets as (0, 3), the modes as str.
+        Raises ValueError naming the field on a shape, row count, id or device index that does not fit."""
+        arrays = []
+        asc, nd = np.ascontiguousarray, np.ndarray
+        for name, dtype, ndim in ARRAY_FIELDS:
+            a = getattr(self, name)
+            if a.__class__ is not nd or a.dtype != dtype or not a.flags.c_contiguous:
+                a = asc(a, dtype=dtype)
+            if a.size == 0 and name in _MAY_BE_EMPTY:
+                a = a.reshape((0, 3)[:ndim])
+            elif a.ndim != ndim:
+                if name != "action" or a.ndim != 1:
+                    raise ValueError(f"{name}: expected {ndim} dimensions, got shape {a.shape}")
+                a = a.reshape(-1, 1)
+            arrays.append(a)
+        out = dict(zip(_NAMES, arrays, strict=True))
+        n, k, g = arrays[0].shape[0], arrays[4].shape[0], arrays[6].shape[0]
+        shapes = field_shapes(n, k, g, arrays[9].shape[1], arrays[13].shape[1])
+        if [a.shape for a in arrays] != shapes:
+            name, want, got = next((f[0], w, a.shape) for f, w, a in zip(ARRAY_FIELDS, shapes, arrays, strict=True)
+                                   if a.shape != w)
+            raise ValueError(f"{name}: expected shape {want}, got {got} ({n} UAVs, {k} PDs, {g} GDs)")
+        modes = np.asarray(self.uav_mode).reshape(-1).tolist()
+        if len(modes) != n:
+            raise ValueError(f"uav_mode: expected {n} modes (one per UAV), got {len(modes)}")
+        t_s = float(self.t_s)
+        if not math.isfinite(t_s) or t_s < 0:
             raise ValueError(f"t_s: expected a finite time >= 0, got {self.t_s!r}")
-        for name in _UAV_ROW_FIELDS:
-            v = getattr(out, name)
-            if v.shape[0] != n:
-                raise ValueError(f"{name}: expected {n} rows (one per UAV), got shape {v.shape}")
-        if out.link_mask.shape != link_dev.shape:
-            raise ValueError(f"link_mask: expected shape {link_dev.shape}, got {out.link_mask.shape}")
-        if out.pd_ids.shape[0] != out.pd_xyz.shape[0]:
-            raise ValueError(f"pd_ids: expected {out.pd_xyz.shape[0]} ids, got {out.pd_ids.shape[0]}")
-        if out.pd_ids.size and (out.pd_ids.min() < 0 or out.pd_ids.max() >= 2**32):
+        ids = out["pd_ids"]
+        if ids.size and (ids.view(np.uint64) >= 2**32).any():  # (negative ids are huge as uint64)
             raise ValueError("pd_ids: expected ids in [0, 2**32)")
-        used = link_dev[out.link_mask]
-        n_dev = out.gd_xyz.shape[0] + out.pd_xyz.shape[0]
-        bad = used[(used < 0) | (used >= n_dev)]
-        if bad.size:
-            raise ValueError(f"link_dev: a used slot names device {int(bad[0])}, outside the GDs + PDs "
+        link_dev = out["link_dev"]
+        n_dev = g + k
+        bad = out["link_mask"] & (link_dev.view(np.uint64) >= n_dev)
+        if bad.any():
+            raise ValueError(f"link_dev: a used slot names device {int(link_dev[bad][0])}, outside the GDs + PDs "
                              f"(0..{n_dev - 1})")
-        return out
-
-    def canonical(self) -> TickRecord:
-        """:meth:`normalized`'s conversions without its checks (shapes, row counts, ids, device indices), for ticks
-        built by code that guarantees them (the co-simulation loop): for such a tick the same record, cheaper."""
-        f64, i64, asc = np.float64, np.int64, np.ascontiguousarray
-
-        def points(a: np.ndarray) -> np.ndarray:
-            return asc(a, dtype=f64) if np.size(a) else asc(np.reshape(a, (-1, 3)), dtype=f64)
-
-        act = asc(self.action, dtype=f64)
-        return TickRecord(
-            t_s=float(self.t_s), step=int(self.step), uav_pos=asc(self.uav_pos, dtype=f64),
-            uav_vel=asc(self.uav_vel, dtype=f64), uav_battery_frac=asc(self.uav_battery_frac, dtype=f64),
-            uav_energy_j=asc(self.uav_energy_j, dtype=f64),
-            uav_mode=np.asarray([str(s) for s in np.asarray(self.uav_mode).reshape(-1)], dtype=object),
-            pd_xyz=points(self.pd_xyz),
-            pd_ids=asc(self.pd_ids, dtype=i64) if np.size(self.pd_ids) else asc(np.reshape(self.pd_ids, -1), dtype=i64),
-            gd_xyz=points(self.gd_xyz), serving_antenna=asc(self.serving_antenna, dtype=i64),
-            sinr_ub_db=asc(self.sinr_ub_db, dtype=f64), link_dev=asc(self.link_dev, dtype=i64),
-            link_mask=asc(self.link_mask, dtype=bool), link_capacity_bps=asc(self.link_capacity_bps, dtype=f64),
-            power_split=asc(self.power_split, dtype=f64), action=act.reshape(-1, 1) if act.ndim == 1 else act,
-            r=asc(self.r, dtype=f64), r_hat=asc(self.r_hat, dtype=f64), qos=asc(self.qos, dtype=f64))
+        mode = np.empty(len(modes), dtype=object)
+        mode[:] = [s if s.__class__ is str else str(s) for s in modes]
+        return TickRecord(t_s=t_s, step=int(self.step), uav_mode=mode, **out)
 
     def equals(self, other: TickRecord) -> bool:
         """Field-by-field equality (NaN equals NaN)."""
@@ -183,9 +145,22 @@ class TickRecord:
         return True
 
 
-#: TickRecord's array fields with one row per UAV
-_UAV_ROW_FIELDS = tuple(f.name for f in fields(TickRecord)
-                        if f.name not in ("t_s", "step", "pd_xyz", "pd_ids", "gd_xyz"))
+_F8, _I8, _B1 = np.dtype(np.float64), np.dtype(np.int64), np.dtype(bool)
+#: TickRecord's numeric array fields in order: (name, canonical dtype, number of dimensions)
+ARRAY_FIELDS: tuple[tuple[str, np.dtype, int], ...] = (
+    ("uav_pos", _F8, 2), ("uav_vel", _F8, 2), ("uav_battery_frac", _F8, 1), ("uav_energy_j", _F8, 1),
+    ("pd_xyz", _F8, 2), ("pd_ids", _I8, 1), ("gd_xyz", _F8, 2), ("serving_antenna", _I8, 1), ("sinr_ub_db", _F8, 1),
+    ("link_dev", _I8, 2), ("link_mask", _B1, 2), ("link_capacity_bps", _F8, 2), ("power_split", _F8, 2),
+    ("action", _F8, 2), ("r", _F8, 1), ("r_hat", _F8, 1), ("qos", _F8, 1))
+_NAMES = tuple(f[0] for f in ARRAY_FIELDS)
+_MAY_BE_EMPTY = ("pd_xyz", "pd_ids", "gd_xyz")
+assert list(_NAMES) == [f.name for f in fields(TickRecord) if f.name not in ("t_s", "step", "uav_mode")]
+
+
+def field_shapes(n: int, k: int, g: int, m: int, a: int) -> list[tuple[int, ...]]:
+    """The shapes of ``ARRAY_FIELDS`` for n UAVs, k PDs, g GDs, m link slots and a action components."""
+    return [(n, 3), (n, 3), (n,), (n,), (k, 3), (k,), (g, 3), (n,), (n,), (n, m), (n, m), (n, m), (n, m), (n, a),
+            (n,), (n,), (n,)]
 
 
 @dataclass

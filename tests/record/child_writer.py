@@ -14,8 +14,8 @@ import sys
 import time
 
 from cosim.record import Recorder, install_signal_handlers
-from cosim.record.synthetic import synthetic_scene, synthetic_ticks
 from cosim.world.geo import GeoFrame
+from tests.reference.synthetic_run import synthetic_scene, synthetic_ticks
 
 
 def main() -> None:
@@ -27,13 +27,13 @@ def main() -> None:
     n = 40 if mode in ("stall", "handed") else 10**7
     for tick in synthetic_ticks(n, scene, tick_s=0.1):
         rec.write_tick(tick)
-        rec.write_mavlink(tick.t_s, "from_uav", 1, bytes([0xFD, 0, 0, 0, 0, 1, 1, 0, 0, 0, 0, 0]))
+        rec.write_mavlink(tick.t_s, [("from_uav", 1, bytes([0xFD, 0, 0, 0, 0, 1, 1, 0, 0, 0, 0, 0]))])
         if mode not in ("stall", "handed"):
             print(f"tick {tick.step} {time.monotonic():.6f}", flush=True)
             time.sleep(0.002)
     if mode == "handed":
         rec.write_log(4.0, "the last words")  # held back for the next hand-off: lost with the process
-        print(f"handed {rec._proc.proc.pid}", flush=True)
+        print(f"handed {rec.writer_pid}", flush=True)
     else:
         print("stalled", flush=True)
     time.sleep(600)

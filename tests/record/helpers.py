@@ -5,8 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from cosim.record import Recorder, StaticScene, TickRecord
-from cosim.record.synthetic import synthetic_scene, synthetic_ticks
 from cosim.world.geo import GeoFrame
+from tests.reference.synthetic_run import synthetic_scene, synthetic_ticks
 
 FRAME = GeoFrame(52.52, 13.405, 34.0)
 META = {"scenario": {"name": "synthetic", "seed": "7"}, "versions": {"cosim": "0.1.0", "mcap": "1.6.0"},
@@ -35,8 +35,8 @@ def record_run(path: Path, n_ticks: int, *, scene: StaticScene | None = None, se
         for tk in ticks:
             rec.write_tick(tk)
             if mavlink:
-                for i in range(len(tk.uav_pos)):
-                    rec.write_mavlink(tk.t_s, "to_uav", i + 1, setpoint(i + 1, tk.step))
-                    rec.write_mavlink(tk.t_s, "from_uav", i + 1, heartbeat(i + 1, tk.step))
+                rec.write_mavlink(tk.t_s, [frame for i in range(len(tk.uav_pos))
+                                           for frame in (("to_uav", i + 1, setpoint(i + 1, tk.step)),
+                                                         ("from_uav", i + 1, heartbeat(i + 1, tk.step)))])
         rec.write_log(ticks[-1].t_s, "episode done", "info")
     return ticks

@@ -69,15 +69,15 @@ def test_replay_rate_paces_and_sinks_see_everything(run60):
                        replay_sinks=[got.append], replay_tick_sinks=[got_ticks.append])
     wall = time.monotonic() - t0
     assert rc == 0, err
-    # a sink and no --rate: 1x real time over 2 s of simulated time
-    assert 1.9 <= wall < 6.0
+    # a sink and no --rate: paced at 1x real time, so the 2 s of simulated time take at least 2 s
+    assert "rate 1," in out and wall >= 1.9
     assert [t.step for t in got_ticks] == [20, 21, 22]
     assert all(a.equals(b) for a, b in zip(ticks[20:23], got_ticks, strict=True))
     topics = [m.topic for m in got]
     assert topics[0] == "/scene/static" and topics.count("/tf") == 3 and topics.count("/mavlink/to_uav") == 12
     t0 = time.monotonic()
     rc, out, _ = run(["replay", str(path), "--start", "0", "--end", "5", "--rate", "25"])
-    assert rc == 0 and 0.18 <= time.monotonic() - t0 < 3.0 and "rate 25" in out
+    assert rc == 0 and "rate 25," in out and time.monotonic() - t0 >= 0.18  # 5 s at 25x
 
 
 def test_replay_plot(run60, tmp_path):

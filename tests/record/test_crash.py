@@ -17,7 +17,7 @@ from cosim.errors import DataError
 from cosim.record import Recorder, install_signal_handlers
 from cosim.record import types as rt
 from cosim.record.reader import LogReader, iter_ticks, open_log, recover
-from cosim.record.synthetic import synthetic_scene, synthetic_ticks
+from tests.reference.synthetic_run import synthetic_scene, synthetic_ticks
 
 from .helpers import FRAME, record_run
 

@@ -13,7 +13,7 @@ from cosim.record import Recorder, RecorderClosedError, TickRecord
 from cosim.record import types as rt
 from cosim.record.encode import decode_point_cloud
 from cosim.record.reader import LogReader, iter_ticks, open_log
-from cosim.record.synthetic import synthetic_scene, synthetic_ticks
+from tests.reference.synthetic_run import synthetic_scene, synthetic_ticks
 
 from .helpers import FRAME, META, SCENARIO_TEXT, record_run
 
@@ -201,6 +201,11 @@ def _tick(**over) -> TickRecord:
     ("serving_antenna", np.zeros((4, 1), int), "serving_antenna"),
     ("t_s", -1.0, "t_s"),
     ("t_s", float("nan"), "t_s"),
+    ("pd_ids", np.arange(50) - 1, "pd_ids"),
+    ("pd_ids", np.arange(50) + 2**32, "pd_ids"),
+    ("action", np.zeros((4, 2, 2)), "action"),
+    ("uav_mode", np.array(["OFFBOARD"] * 3), "uav_mode"),
+    ("r", np.zeros(5), "r"),
 ])
 def test_bad_ticks_are_rejected(tmp_path, field, value, match):
     with Recorder(tmp_path / "bad.mcap", frame=FRAME, static=synthetic_scene(), flush_interval_s=None) as rec:
@@ -215,7 +220,7 @@ def test_time_must_increase_and_closed_recorder_refuses(tmp_path):
     with pytest.raises(ValueError, match="does not increase"):
         rec.write_tick(_tick(t_s=5.0))
     with pytest.raises(ValueError, match="direction"):
-        rec.write_mavlink(5.0, "sideways", 1, b"\xfd")
+        rec.write_mavlink(5.0, [("sideways", 1, b"\xfd")])
     rec.close()
     rec.close()  # idempotent
     with pytest.raises(RecorderClosedError):
@@ -267,3 +272,49 @@ def test_recorder_in_a_missing_folder_is_a_user_error(tmp_path):
 
     with pytest.raises(CosimError, match="cannot create the log"):
         Recorder(tmp_path / "no" / "such" / "run.mcap", frame=FRAME, static=synthetic_scene())
+
+
+def _corner_ticks() -> list[TickRecord]:
+    """Ticks at the encoders' corners: no pedestrians, NaN/inf/-0.0/+0.0 values, no links (m = 0), no serving
+    antenna, many links, the UAV count and the shapes changing between ticks, times 0 and a few ns."""
+    scene = synthetic_scene(n_uav=4, n_gd=20, n_building=10)
+    out = [t.normalized() for t in synthetic_ticks(6, scene, n_pd=15, m=5)]
+    t = out[1]
+    t.uav_pos[0] = [0.0, -0.0, np.nan]
+    t.uav_vel[1] = [np.inf, -np.inf, 0.0]
+    t.gd_xyz = t.gd_xyz.copy()
+    t.gd_xyz[0] = [0.0, -0.0, 0.0]
+    t.sinr_ub_db[:] = [np.nan, -5.0, 20.0, -0.0]
+    t.uav_battery_frac[:] = [np.nan, 0.125, -np.inf, 0.005]
+    out[2].link_mask[:] = False
+    out[2].serving_antenna[:] = -1
+    out += [t.normalized() for t in synthetic_ticks(3, scene, n_pd=0, m=5, t0_s=6.0)]
+    out += [t.normalized() for t in synthetic_ticks(3, scene, n_pd=7, m=0, t0_s=9.0)]
+    out += [t.normalized() for t in synthetic_ticks(3, scene, n_pd=30, m=24, t0_s=12.0)]
+    small = synthetic_scene(n_uav=2, n_gd=3, n_building=2)
+    out += [t.normalized() for t in synthetic_ticks(3, small, t0_s=15.0)]
+    out[0].t_s, out[1].t_s = 0.0, 2.5e-9
+    return out
+
+
+@pytest.mark.parametrize("writer", ["inline", "process"])
+def test_corner_ticks_read_back_exactly_and_draw_what_they_hold(tmp_path, writer):
+    ticks = _corner_ticks()
+    path = tmp_path / "corners.mcap"
+    with Recorder(path, frame=FRAME, static=synthetic_scene(n_uav=4, n_gd=20, n_building=10),
+                  flush_interval_s=None, writer=writer) as rec:
+        for tk in ticks:
+            rec.write_tick(tk)
+    back = list(iter_ticks(path))
+    assert len(back) == len(ticks) and all(a.equals(b) for a, b in zip(ticks, back, strict=True))
+    with LogReader(path) as r:
+        tf = [m.decode() for m in r.messages([rt.TF])]
+        links = [m.decode() for m in r.messages([rt.SCENE_LINKS])]
+        uavs = [m.decode() for m in r.messages([rt.SCENE_UAVS])]
+    for tick, x, ln, u in zip(ticks, tf, links, uavs, strict=True):
+        assert np.array_equal([[t.translation.x, t.translation.y, t.translation.z] for t in x.transforms],
+                              tick.uav_pos, equal_nan=True)
+        for i, e in enumerate(ln.entities):
+            n_dev, n_bs = int(tick.link_mask[i].sum()), int(tick.serving_antenna[i] >= 0)
+            assert [len(line.points) for line in e.lines] == [2 * n_dev] * bool(n_dev) + [2] * n_bs
+        assert [e.texts[0].text.split()[1] for e in u.entities] == tick.uav_mode.tolist()

@@ -66,8 +66,8 @@ def test_static_scene_of_the_tiny_world(tiny_scenario, tmp_path):
     from cosim.record import Recorder
     from cosim.record.reader import LogReader
     from cosim.record.scene import static_scene_from_world
-    from cosim.record.synthetic import synthetic_ticks
     from cosim.world.world import load_world, place_ground_devices, uav_tasks
+    from tests.reference.synthetic_run import synthetic_ticks
 
     world = load_world(load_scenario(tiny_scenario))
     rng = np.random.default_rng(world.scenario.seed)

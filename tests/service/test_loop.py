@@ -70,24 +70,6 @@ def test_same_seed_same_payloads(tiny, tmp_path):
     assert not all(x.equals(y) for x, y in zip(ta, iter_ticks(c), strict=False))
 
 
-def test_the_loop_records_its_ticks_as_normalized_would(tiny):
-    """The loop writes its own ticks with ``trusted=True``: ``canonical`` must give what ``normalized`` gives."""
-    from dataclasses import fields
-
-    with CoSimulation(RunConfig(scenario=str(tiny), seed=3, mavlink_udp=False)) as sim:
-        for _ in range(10):
-            sim.step()
-            a, b = sim.last_record.canonical(), sim.last_record.normalized()
-            for f in fields(a):
-                x, y = getattr(a, f.name), getattr(b, f.name)
-                assert type(x) is type(y), f.name
-                if isinstance(x, np.ndarray):
-                    assert x.dtype == y.dtype and x.shape == y.shape and x.flags.c_contiguous, f.name
-                    assert x.tobytes() == y.tobytes() if x.dtype != object else x.tolist() == y.tolist(), f.name
-                else:
-                    assert x == y, f.name
-
-
 def _start_paced_run(tiny, out: Path) -> subprocess.Popen:
     """`cosim run` at 20x real time in a subprocess; returns once its log has some ticks in it."""
     cmd = [sys.executable, "-m", "cosim", "run", "--scenario", str(tiny), "--realtime", "20", "--no-mavlink-udp",
@@ -214,31 +196,27 @@ def test_a_trained_checkpoint_flies_and_verifies(tiny, tmp_path):
     assert verify_log(out).ok  # deterministic actor: the re-simulation matches step for step
 
 
-def test_the_loop_packs_what_tick_record_builds(tiny):
-    """``step`` packs its record in one compiled pass (``GatherPacker``): unpacked, it must be ``tick_record``'s record
-    made canonical, field for field and byte for byte, over episodes of other pedestrian counts and UAVs finishing."""
-    from cosim.record.sink import unpack_tick
-
-    with CoSimulation(RunConfig(scenario=str(tiny), seed=3, mavlink_udp=False)) as sim:
+def test_the_loop_records_its_tick_records(tiny, tmp_path):
+    """What the loop writes is its record of each tick (``last_record``, built by ``tick_record``), read back field
+    for field and byte for byte, over episodes of other pedestrian counts and UAVs finishing."""
+    seen: dict[Path, list] = {}
+    with CoSimulation(RunConfig(scenario=str(tiny), seed=3, mavlink_udp=False, out=tmp_path / "e3.mcap")) as sim:
         assert sim.last_record is None
-        pack = sim._pack_tick
-        seen: list = []
-
-        def both(action, rewards, infos, cmds, soc):
-            packed = pack(action, rewards, infos, cmds, soc)
-            seen.append((packed, sim.tick_record(action, rewards, infos, cmds).canonical()))  # (its own soc)
-            return packed
-
-        sim._pack_tick = both
         for seed in (3, 5, 8):  # (the episodes' pedestrian counts differ)
+            out = tmp_path / f"e{seed}.mcap"
             if seed != 3:
-                sim.new_episode(seed)
-            while sim.step():
-                pass
-        counts = {len(ref.pd_ids) for _, ref in seen}
-        modes = {tuple(ref.uav_mode.tolist()) for _, ref in seen}
-        assert len(counts) > 1 and len(modes) > 1, (counts, modes)
-        for (t_s, step, names, layout, buf), ref in seen:
-            assert_same_record(unpack_tick((t_s, step, names, layout), buf), ref)
-        assert sim.last_record.step == seen[-1][1].step
-        assert not sim.last_record.uav_pos.flags.writeable  # a view of the sent buffer: read-only
+                sim.new_episode(seed, out)
+            seen[out] = []
+            more = True
+            while more:
+                more = sim.step()
+                seen[out].append(sim.last_record)
+    records = [r for recs in seen.values() for r in recs]
+    counts = {len(r.pd_ids) for r in records}
+    modes = {tuple(r.uav_mode.tolist()) for r in records}
+    assert len(counts) > 1 and len(modes) > 1, (counts, modes)
+    for out, recs in seen.items():
+        back = list(iter_ticks(out))
+        assert len(back) == len(recs) > 5
+        for got, want in zip(back, recs, strict=True):
+            assert_same_record(got, want)
