@@ -5,7 +5,6 @@ from __future__ import annotations
 import csv
 import gzip
 import hashlib
-import shutil
 from pathlib import Path
 
 import numpy as np
@@ -226,14 +225,11 @@ def test_bad_net_inputs(tmp_path: Path):
         build_from_net(tmp_path / "x", cars, SMALL, origin=(1.0, 1.0))
 
 
-def test_netconvert_failure_is_a_clear_error(tmp_path: Path, monkeypatch):
-    from cosim.scenarios import osm as osm_mod
-
-    real = shared_file("osm/sydney_uts_ultimo_block.osm") if (REPO.parent / "shared").exists() else None
-    src = tmp_path / "in.osm"
-    if real is None:
-        pytest.skip("needs a real extract")
-    shutil.copyfile(real, src)
-    monkeypatch.setattr(osm_mod, "OSM_OPTIONS", (*osm_mod.OSM_OPTIONS, "--no-such-option"))
-    with pytest.raises(DataError, match=r"in\.osm: netconvert failed \(exit 1\)"):
-        build_osm(tmp_path / "x", src, SMALL)
+def test_netconvert_failure_is_a_clear_error(tmp_path: Path):
+    """A well-formed extract that netconvert rejects: a DataError naming the file, the exit code and SUMO's reason."""
+    bad = tmp_path / "badlat.osm"
+    bad.write_text('<?xml version="1.0"?><osm version="0.6"><bounds minlat="0" minlon="0" maxlat="0.01" '
+                   'maxlon="0.01"/><node id="1" lat="abc" lon="0.001"/><node id="2" lat="0.002" lon="0.002"/>'
+                   '<way id="3"><nd ref="1"/><nd ref="2"/><tag k="highway" v="residential"/></way></osm>')
+    with pytest.raises(DataError, match=r"badlat\.osm: netconvert failed \(exit 1\): .*Invalid Number Format"):
+        build_osm(tmp_path / "x", bad, SMALL, origin=(0.0, 0.0))
