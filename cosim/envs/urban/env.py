@@ -160,6 +160,7 @@ class UrbanEnv(ParallelEnv):
         return self._advance(vel, s, self.current.scenario.episode.tick_s)
 
     def _advance(self, vel: np.ndarray, split: np.ndarray, dt: float):
+        """One step with the velocity (n, 3) and split (n, m) to apply: move, SUMO, radio, energy, events, r."""
         cfg = self.config
         ms = self.current
         sc = ms.scenario
@@ -185,11 +186,20 @@ class UrbanEnv(ParallelEnv):
         r = np.where(flying, total(terms), 0.0)
         done = ev.done
         truncate = self.t_s >= sc.episode.t_end_s - 1e-9
-        mt = self.metrics
-        self.uav_ec_j = ec = self.energy.ec_j
-        mt.record(flying, cur["qos"], ec, ev, self.t_s)
+        self.uav_ec_j = self.energy.ec_j
+        self.metrics.record(flying, cur["qos"], self.uav_ec_j, ev, self.t_s)
         self._prev = cur
         self.alive = flying & ~done
+        self.uav_soc = self.energy.soc
+        return self._outputs(r, terms, flying, done, truncate)
+
+    def _outputs(self, r: np.ndarray, terms: dict[str, np.ndarray], flying: np.ndarray, done: np.ndarray,
+                 truncate: bool):
+        """The step's (observations, rewards, terminations, truncations, infos) by agent; ends the episode's
+        agent list when every UAV has finished or at T_end."""
+        cfg = self.config
+        mt = self.metrics
+        cur = self._prev
         obs = self._observe()
         agents = self.agents
         if cfg.keep_finished:  # terminal flags only when the whole episode ends
@@ -202,11 +212,10 @@ class UrbanEnv(ParallelEnv):
             trunc_v = np.full(self.n_uav, truncate) & ~done
         # per-agent values as Python scalars, converted once per array
         r_l, term_l, trunc_l, done_l = r.tolist(), term_v.tolist(), trunc_v.tolist(), done.tolist()
-        qos_l, sinr_l, d_l = cur["qos"].tolist(), tick.sinr_ub_db.tolist(), cur["d_D"].tolist()
+        qos_l, sinr_l, d_l = cur["qos"].tolist(), self.radio_tick.sinr_ub_db.tolist(), cur["d_D"].tolist()
         terms_l = {k: v.tolist() for k, v in terms.items()}
         fly_l = flying.tolist()
-        self.uav_soc = soc = self.energy.soc
-        ec_l, soc_l = ec.tolist(), soc.tolist()
+        ec_l, soc_l = self.uav_ec_j.tolist(), self.uav_soc.tolist()
         rewards: dict[str, float] = {}
         terms_d: dict[str, bool] = {}
         truncs: dict[str, bool] = {}
