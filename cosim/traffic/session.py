@@ -20,8 +20,7 @@ import contextlib
 import heapq
 import itertools
 import os
-import tempfile
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -31,7 +30,7 @@ import numpy as np
 from cosim.errors import DataError, SimulationError
 from cosim.traffic.demand import HoldDemand, HoldParams, TripPool, read_trip_pool
 from cosim.traffic.netfile import PedestrianNetwork, check_well_formed, net_location, pedestrian_network
-from cosim.traffic.sumo_tools import binary, error_lines
+from cosim.traffic.sumo_tools import binary, capture_stderr, error_lines
 from cosim.world.geo import GeoFrame, SumoFrame
 
 DEMANDS = ("hold", "routes")
@@ -87,26 +86,6 @@ def _cached_network(path: Path) -> PedestrianNetwork:
         _net_cache.clear()
         _net_cache[key] = pedestrian_network(path)
     return _net_cache[key]
-
-
-@contextlib.contextmanager
-def _capture_stderr() -> Iterator[list[str]]:
-    """Capture what C++ writes to fd 2 (libsumo prints its errors there, not into exceptions)."""
-    out: list[str] = []
-    try:
-        saved = os.dup(2)
-    except OSError:
-        yield out
-        return
-    with tempfile.TemporaryFile(mode="w+b") as tmp:
-        os.dup2(tmp.fileno(), 2)
-        try:
-            yield out
-        finally:
-            os.dup2(saved, 2)
-            os.close(saved)
-            tmp.seek(0)
-            out.append(tmp.read().decode("utf-8", "replace"))
 
 
 class PedestrianSession:
@@ -275,14 +254,14 @@ class PedestrianSession:
             if self.backend == "libsumo":
                 import libsumo
 
-                with _capture_stderr() as captured:
+                with capture_stderr() as captured:
                     libsumo.start([str(binary("sumo")), *self._args(self.seed)])
                 self._api = libsumo
             else:
                 import traci
 
                 self._label = f"cosim-{os.getpid()}-{next(_labels)}"
-                with _capture_stderr() as captured:
+                with capture_stderr() as captured:
                     traci.start([str(binary("sumo")), *self._args(self.seed)], label=self._label)
                 self._api = traci.getConnection(self._label)
         except Exception as exc:  # libsumo.TraCIException / traci FatalTraCIError and friends
@@ -317,7 +296,7 @@ class PedestrianSession:
         self.seed = int(seed)
         captured: list[str] = []
         try:
-            with _capture_stderr() as captured:
+            with capture_stderr() as captured:
                 self._api.load(self._args(self.seed))
         except Exception as exc:
             raise self._fail(exc, "".join(captured), "reload") from None

@@ -3,15 +3,19 @@
 Everything is found from the installed packages (``sumo.SUMO_HOME``, then ``$SUMO_HOME``, then the
 binaries on ``PATH``), never from a fixed path. Tools run with ``SUMO_HOME`` set (for XML schema
 lookups) and a non-zero exit, a crash or a timeout becomes a :class:`~cosim.errors.DataError`
-naming the input file and quoting SUMO's first error lines.
+naming the input file and quoting SUMO's first error lines. :func:`capture_stderr` collects what
+libsumo's C++ code prints on fd 2 (its errors are not in the exceptions).
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import subprocess
 import sys
+import tempfile
+from collections.abc import Iterator
 from functools import cache
 from pathlib import Path
 
@@ -104,3 +108,23 @@ def run_tool(args: list[str | os.PathLike[str]], *, what: str, file: str | os.Pa
         how = f"crashed (signal {-proc.returncode})" if proc.returncode < 0 else f"failed (exit {proc.returncode})"
         raise DataError(f"{what} {how}: {error_lines(out, 3, fallback=3) or 'no message'}", file=file)
     return out
+
+
+@contextlib.contextmanager
+def capture_stderr() -> Iterator[list[str]]:
+    """Capture what C++ writes to fd 2 (libsumo prints its errors there, not into exceptions)."""
+    out: list[str] = []
+    try:
+        saved = os.dup(2)
+    except OSError:
+        yield out
+        return
+    with tempfile.TemporaryFile(mode="w+b") as tmp:
+        os.dup2(tmp.fileno(), 2)
+        try:
+            yield out
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            tmp.seek(0)
+            out.append(tmp.read().decode("utf-8", "replace"))
