@@ -27,9 +27,14 @@ class StepEvents:
     battery: np.ndarray  # battery depleted (BR <= 0), and not arrived
 
     @cached_property
+    def crash(self) -> np.ndarray:
+        """UAVs that crashed (into the DSM or another UAV)."""
+        return self.crash_building | self.crash_uav
+
+    @cached_property
     def done(self) -> np.ndarray:
         """UAVs whose flight ends this step."""
-        return self.arrived | self.crash_building | self.crash_uav | self.battery | self.out_of_box
+        return self.arrived | self.crash | self.battery | self.out_of_box
 
     def outcome(self, i: int) -> str:
         """The name of UAV i's ending (in this order of precedence), "" if it flies on."""
@@ -48,7 +53,7 @@ def step_events(pos: np.ndarray, alive: np.ndarray, z_surface_m: np.ndarray, d_D
     crash_b = alive & (pos[:, 2] <= z_surface_m)
     out = alive & ((pos < low) | (pos > high)).any(axis=1)
     crash_u = alive & (d_u_m < collision_m)
-    arrived = alive & (d_D_m <= d_end_m) & ~crash_b & ~crash_u
+    arrived = alive & (d_D_m <= d_end_m) & ~(crash_b | crash_u)
     battery = alive & depleted & ~arrived
     return StepEvents(crash_b, out, crash_u, arrived, battery)
 

@@ -83,7 +83,7 @@ def reward_terms(cfg: UrbanConfig, prev: dict[str, np.ndarray], cur: dict[str, n
     w = cfg.reward
     d_safe = cfg.safe_separation_m
     risk = collision_risk(cur["d_u"], z_m, z_surface_m, cfg.uav_collision_m, d_safe, cfg.building_clearance_m)
-    crash = ev.crash_building | ev.crash_uav
+    crash = ev.crash
     return {
         "progress": w.progress * progress(prev["d_D"], cur["d_D"]),
         "height": w.height * height(prev["h_d"], cur["h_d"]),
@@ -103,8 +103,8 @@ def reward_terms(cfg: UrbanConfig, prev: dict[str, np.ndarray], cur: dict[str, n
 def total(terms: dict[str, np.ndarray]) -> np.ndarray:
     """r = the sum of the weighted terms, added one after the other in the dict's order (so r is the same float as
     ``sum(breakdown.values())`` of one UAV's breakdown)."""
-    it = iter(terms.values())
-    r = np.array(next(it), float)
-    for t in it:
+    first, second, *rest = terms.values()
+    r = first + second
+    for t in rest:
         r += t
     return r
