@@ -48,10 +48,6 @@ class Frame(NamedTuple):
     data: bytes
 
 
-class FrameBatch(tuple):
-    """Never produced: a name ``cosim/loop.py`` still imports until it takes ``Fleet.drain_frames`` (issue 14)."""
-
-
 class FleetCommands(NamedTuple):
     """What the vehicles ask of the env this tick. Arrays are indexed by UAV (sysid - sysid_base)."""
 
@@ -235,10 +231,6 @@ class Fleet:
         out = list(self._frames)
         self._frames.clear()
         return out
-
-    def drain_frame_log(self) -> list[Frame]:
-        """:meth:`drain_frames` under the name ``cosim/loop.py`` still calls until it takes that (issue 14)."""
-        return self.drain_frames()
 
     def _record(self, t_wall: float, direction: str, tr: str, sysid: int, data: bytes) -> None:
         frames = self._frames
