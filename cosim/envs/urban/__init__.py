@@ -29,7 +29,6 @@ from __future__ import annotations
 
 from typing import Any
 
-from cosim.envs.urban.actions import masked_softmax
 from cosim.envs.urban.config import (
     DESTINATION_OBS,
     ActionError,
@@ -51,8 +50,7 @@ def parallel_env(**kwargs: Any) -> UrbanEnv:
     return UrbanEnv(**kwargs)
 
 
-# the names these had in the single-module cosim/envs/urban.py (tests/fmeac and benchmarks/fmeac_qprobe.py use them)
-_masked_softmax = masked_softmax
+# the name this had in the single-module cosim/envs/urban.py (benchmarks/fmeac_qprobe.py imports it)
 _max_surface_along = max_surface_along
 
 __all__ = ["DESTINATION_OBS", "OBS_CLIP", "REWARD_TERMS", "ActionError", "EpisodeMetrics", "MapState",
