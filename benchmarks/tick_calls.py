@@ -74,7 +74,7 @@ def main() -> None:
             setattr(obj, name, g)
 
         for obj, name in ((on.link, "send_actions"), (on.fleet, "poll"), (on.fleet, "commands"), (on, "_publish"),
-                          (on, "_pack_tick"), (on.recorder, "write_packed_tick"), (on.fleet, "drain_frame_log")):
+                          (on, "tick_record"), (on.recorder, "write_tick"), (on.fleet, "drain_frames")):
             wrap(obj, name)
         for _ in range(3 + args.ticks):
             for v in per_tick.values():

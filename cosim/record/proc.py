@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import operator
 import os
 import pickle
 import signal
@@ -92,14 +93,14 @@ def receive(fd: int) -> tuple[Any, bytes] | None:
 
 #: the order a tick's arrays go in: the 8-byte fields first, then the bool mask (every array stays aligned)
 _WIRE = tuple(sorted(ARRAY_FIELDS, key=lambda f: -f[1].itemsize))
+_GET_WIRE = operator.attrgetter(*(f[0] for f in _WIRE))
 
 
 def pack_tick(tk: TickRecord) -> tuple[tuple, bytes]:
     """A normalized tick as (meta, raw): meta = (t_s, step, modes, (n, k, g, m, a)) to pickle, raw = the arrays'
     bytes back to back (a copy: the caller may reuse its arrays)."""
-    arrays = [getattr(tk, name) for name, _, _ in _WIRE]
     dims = (len(tk.uav_pos), len(tk.pd_ids), len(tk.gd_xyz), tk.link_dev.shape[1], tk.action.shape[1])
-    return (tk.t_s, tk.step, tk.uav_mode.tolist(), dims), b"".join([a.tobytes() for a in arrays])
+    return (tk.t_s, tk.step, tk.uav_mode.tolist(), dims), b"".join(_GET_WIRE(tk))  # (the arrays' buffers)
 
 
 def unpack_tick(meta: tuple, raw: bytes | memoryview) -> TickRecord:

@@ -8,6 +8,7 @@ devices (GDs), ``m`` link slots per UAV and ``a`` action components.
 from __future__ import annotations
 
 import math
+import operator
 from dataclasses import dataclass, field, fields
 
 import numpy as np
@@ -88,20 +89,12 @@ class TickRecord:
         """The canonical record: C-contiguous arrays of their field's dtype (``ARRAY_FIELDS``; arrays that have it
         already are kept, not copied), a 1-D action as one column, empty point sets as (0, 3), the modes as str.
         Raises ValueError naming the field on a shape, row count, id or device index that does not fit."""
-        arrays = []
-        asc, nd = np.ascontiguousarray, np.ndarray
-        for name, dtype, ndim in ARRAY_FIELDS:
-            a = getattr(self, name)
-            if a.__class__ is not nd or a.dtype != dtype or not a.flags.c_contiguous:
-                a = asc(a, dtype=dtype)
-            if a.size == 0 and name in _MAY_BE_EMPTY:
-                a = a.reshape((0, 3)[:ndim])
-            elif a.ndim != ndim:
-                if name != "action" or a.ndim != 1:
-                    raise ValueError(f"{name}: expected {ndim} dimensions, got shape {a.shape}")
-                a = a.reshape(-1, 1)
-            arrays.append(a)
-        out = dict(zip(_NAMES, arrays, strict=True))
+        nd = np.ndarray
+        arrays = [a if a.__class__ is nd and a.dtype is dtype and a.flags.c_contiguous
+                  else np.ascontiguousarray(a, dtype=dtype)
+                  for a, dtype in zip(_GET_ARRAYS(self), _DTYPES, strict=True)]
+        if [a.ndim for a in arrays] != _NDIMS:
+            arrays = [_dimensioned(a, *f) for a, f in zip(arrays, ARRAY_FIELDS, strict=True)]
         n, k, g = arrays[0].shape[0], arrays[4].shape[0], arrays[6].shape[0]
         shapes = field_shapes(n, k, g, arrays[9].shape[1], arrays[13].shape[1])
         if [a.shape for a in arrays] != shapes:
@@ -114,18 +107,18 @@ class TickRecord:
         t_s = float(self.t_s)
         if not math.isfinite(t_s) or t_s < 0:
             raise ValueError(f"t_s: expected a finite time >= 0, got {self.t_s!r}")
-        ids = out["pd_ids"]
-        if ids.size and (ids.view(np.uint64) >= 2**32).any():  # (negative ids are huge as uint64)
+        ids = arrays[5]
+        if ids.size and np.count_nonzero(ids.view(np.uint64) >= 2**32):  # (negative ids are huge as uint64)
             raise ValueError("pd_ids: expected ids in [0, 2**32)")
-        link_dev = out["link_dev"]
+        link_dev = arrays[9]
         n_dev = g + k
-        bad = out["link_mask"] & (link_dev.view(np.uint64) >= n_dev)
-        if bad.any():
+        bad = arrays[10] & (link_dev.view(np.uint64) >= n_dev)
+        if np.count_nonzero(bad):
             raise ValueError(f"link_dev: a used slot names device {int(link_dev[bad][0])}, outside the GDs + PDs "
                              f"(0..{n_dev - 1})")
         mode = np.empty(len(modes), dtype=object)
         mode[:] = [s if s.__class__ is str else str(s) for s in modes]
-        return TickRecord(t_s=t_s, step=int(self.step), uav_mode=mode, **out)
+        return TickRecord(t_s, int(self.step), *arrays[:4], mode, *arrays[4:])  # (the fields in order)
 
     def equals(self, other: TickRecord) -> bool:
         """Field-by-field equality (NaN equals NaN)."""
@@ -153,8 +146,22 @@ ARRAY_FIELDS: tuple[tuple[str, np.dtype, int], ...] = (
     ("link_dev", _I8, 2), ("link_mask", _B1, 2), ("link_capacity_bps", _F8, 2), ("power_split", _F8, 2),
     ("action", _F8, 2), ("r", _F8, 1), ("r_hat", _F8, 1), ("qos", _F8, 1))
 _NAMES = tuple(f[0] for f in ARRAY_FIELDS)
+_DTYPES = tuple(f[1] for f in ARRAY_FIELDS)
+_NDIMS = [f[2] for f in ARRAY_FIELDS]
+_GET_ARRAYS = operator.attrgetter(*_NAMES)
 _MAY_BE_EMPTY = ("pd_xyz", "pd_ids", "gd_xyz")
-assert list(_NAMES) == [f.name for f in fields(TickRecord) if f.name not in ("t_s", "step", "uav_mode")]
+
+
+def _dimensioned(a: np.ndarray, name: str, _dtype: np.dtype, ndim: int) -> np.ndarray:
+    """``a`` with ``ndim`` dimensions: an empty point set as (0, 3) or (0,), a 1-D action as one column."""
+    if a.size == 0 and name in _MAY_BE_EMPTY:
+        return a.reshape((0, 3)[:ndim])
+    if a.ndim == ndim:
+        return a
+    if name == "action" and a.ndim == 1:
+        return a.reshape(-1, 1)
+    raise ValueError(f"{name}: expected {ndim} dimensions, got shape {a.shape}")
+assert [f.name for f in fields(TickRecord)] == ["t_s", "step", *_NAMES[:4], "uav_mode", *_NAMES[4:]]
 
 
 def field_shapes(n: int, k: int, g: int, m: int, a: int) -> list[tuple[int, ...]]:

@@ -332,7 +332,7 @@ class Recorder:
         that go with it, written after it at its time. Raises ValueError on bad shapes, indices or frames."""
         tk = tick.normalized()
         k = tk.serving_antenna
-        if ((k + 1).view(np.uint64) > self._n_antennas).any():  # (-1 = none; below -1 is huge as uint64)
+        if np.count_nonzero((k + 1).view(np.uint64) > self._n_antennas):  # (-1 none; below -1: huge as uint64)
             raise ValueError(f"serving_antenna: expected -1 or an antenna index below {self._n_antennas} "
                              f"(site-major), got {k.tolist()}")
         ns = ns_of(tk.t_s)
