@@ -1,47 +1,52 @@
-"""The recorder's writer process: encodes, compresses and writes an MCAP file off the co-simulation's tick.
+"""The recorder's operations and where they are applied: in a writer process (off the co-simulation's tick), or
+inline.
 
-The :class:`~cosim.record.writer.Recorder` (``writer="process"``) starts a Python running :func:`main` with
-three inherited file descriptors: a pipe it reads operations from, a pipe it answers on, and the log file
-(opened by the recorder, so that a bad path fails in the caller). A message on either pipe is two
-little-endian uint32 lengths, a pickle and raw bytes (a tick's arrays). The recorder sends lists of
-operations, applied in order to one
-:class:`~cosim.record.sink.FileSink`, so the file holds exactly what the recorder would have written itself:
+The :class:`~cosim.record.writer.Recorder` sends lists of operations, applied in order by an :class:`Applier` to one
+:class:`~cosim.record.sink.FileSink`: its :class:`WriterProcess` starts a Python running :func:`main` with three
+inherited file descriptors (a pipe of operations, a pipe of answers, the log file, opened by the recorder so that a
+bad path fails in the caller); its :class:`InlineWriter` applies them at once in the recorder's process. A message on
+a pipe is two little-endian uint32 lengths, a pickle (protocol 5) and raw bytes (its ticks' arrays). Operations:
 
 - ``("init", kwargs)`` first (followed by a flush the recorder waits for): frame origin, static scene,
   metadata, attachments, compression, chunk size, ...
 - ``("tick", ns, meta, nbytes)`` (:func:`pack_tick`: its arrays are the next ``nbytes`` of the message's raw
-  bytes, so a message may carry several ticks in order), ``("mav", ns, t_s, [(topic, sysid, raw), ...])``
-  (MAVLink frames of one time), ``("log", ns, text, level, name)``
+  bytes), ``("mav", ns, t_s, [(topic, sysid, raw), ...])`` (MAVLink frames of one time),
+  ``("log", ns, text, level, name)``
 - ``("flush", token)``: close the chunk and flush the file; answered ``("ack", token)`` unless token is None
-- ``("mirror", on)``: from now on also send every message back, ``("mirror", [(topic, ns, payload), ...])``
+- ``("mirror", on)``: from now on also answer every message written, ``("mirror", [(topic, ns, payload), ...])``
   after each batch (the live Foxglove server runs in the recorder's process)
-- ``("close",)``: finish the file (summary, indexes, footer), answer ``("closed",)`` and exit.
+- ``("close",)``: finish the file (summary, indexes, footer), answer ``("closed",)`` (and exit).
 
-An exception while writing is answered ``("error", traceback)``; the process then stops writing (and
-still answers flushes), and at ``close`` finishes what it has if it can. End of input without ``close``
-(the recorder's process died, even by SIGKILL) makes it write out everything it received, close the
-chunk and exit, leaving the file unfinished for ``cosim record recover``. It ignores SIGINT and SIGTERM
-and runs in its own session, so a Ctrl-C or a signal to the run's process group reaches only the run,
-whose handlers finish the file through ``close``.
+An exception while writing is answered ``("error", traceback)``; the applier then stops writing (it still answers
+flushes) and at ``close`` finishes what it has if it can. The writer process, at the end of its input without
+``close`` (the recorder's process died, even by SIGKILL), writes out everything it received, closes the chunk and
+exits, leaving the file unfinished for ``cosim record recover``. It ignores SIGINT and SIGTERM and runs in its own
+session, so a Ctrl-C or a signal to the run's process group reaches only the run, whose handlers finish the file
+through ``close``.
 """
 
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import math
 import operator
 import os
 import pickle
 import signal
 import struct
+import subprocess
 import sys
+import threading
 import time
 import traceback
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Any, BinaryIO
 
 import numpy as np
 
+import cosim
 from cosim.record.sink import FileSink
 from cosim.record.types import ARRAY_FIELDS, TickRecord, field_shapes
 from cosim.world.geo import GeoFrame
@@ -51,6 +56,7 @@ _HEAD = struct.Struct("<II")  # pickle length, raw length
 POLL_S = 0.01
 #: niceness added to the writer process's
 NICE = int(os.environ.get("COSIM_RECORD_NICE", "10"))
+_PIPE_BYTES = 1 << 20  # the hand-off pipe's capacity (Linux): ~100 paper-scale ticks of slack for the writer
 
 
 def send(fd: int, obj: Any, buffers: Sequence[bytes] = ()) -> None:
@@ -239,6 +245,137 @@ def serve(fd_in: int, applier: Applier) -> None:
             time.sleep(POLL_S)
     if applier.sink is not None:  # the recorder's process is gone: keep what it sent
         applier.sink.abandon()
+
+
+# --- the recorder's ends ---------------------------------------------------------------------------------------
+class RecorderError(RuntimeError):
+    """The writer process failed (its traceback is in the message) or ended unexpectedly."""
+
+
+class _Answers:
+    """The recorder's side of the answers of an :class:`~cosim.record.Applier`: acks, errors, mirrored
+    payloads, the end of the file."""
+
+    def __init__(self) -> None:
+        self.error: str | None = None
+        self.mirror: Callable[[str, int, bytes], None] | None = None
+        self._acks: dict[int, threading.Event] = {}
+        self._closed = threading.Event()
+
+    def answer(self, msg: tuple) -> None:
+        kind = msg[0]
+        if kind == "mirror":
+            fn = self.mirror
+            if fn is not None:
+                for topic, ns, data in msg[1]:
+                    try:
+                        fn(topic, ns, data)
+                    except Exception as exc:  # noqa: BLE001 - reported on the next write
+                        self.error = self.error or f"the live mirror failed: {exc!r}"
+        elif kind == "ack":
+            ev = self._acks.pop(msg[1], None)
+            if ev is not None:
+                ev.set()
+        elif kind == "error":
+            self.error = self.error or msg[1]
+        elif kind == "closed":
+            self._closed.set()
+
+
+class InlineWriter(_Answers):
+    """The operations applied at once in the recorder's own process, to the same sink the writer process drives."""
+
+    pid = None
+
+    def __init__(self, file: BinaryIO, init: dict[str, Any]):
+        super().__init__()
+        self._applier = Applier(file, self.answer)
+        self.sync([("init", init)])
+
+    def send(self, ops: list[tuple], buffers: Sequence[bytes] = ()) -> None:
+        self._applier.apply_batch(ops, memoryview(b"".join(buffers)))
+
+    def sync(self, ops: list[tuple], buffers: Sequence[bytes] = ()) -> None:
+        self.send([*ops, ("flush", None)], buffers)
+
+    def close(self, ops: list[tuple], buffers: Sequence[bytes] = ()) -> None:
+        self.send([*ops, ("close",)], buffers)
+
+
+class WriterProcess(_Answers):
+    """The recorder's end of the writer process (``cosim.record.proc``): operations out, answers in."""
+
+    def __init__(self, file: BinaryIO, init: dict[str, Any]):
+        super().__init__()
+        r_ops, w_ops = os.pipe()
+        r_back, w_back = os.pipe()
+        with contextlib.suppress(AttributeError, OSError):  # a larger pipe absorbs the writer's hiccups
+            fcntl.fcntl(w_ops, fcntl.F_SETPIPE_SZ, _PIPE_BYTES)  # type: ignore[attr-defined]
+        root = str(Path(cosim.__file__).resolve().parents[1])  # the child imports the same cosim
+        env = {**os.environ, "PYTHONPATH": os.pathsep.join([root, *filter(None, [os.environ.get("PYTHONPATH")])])}
+        fd_file = file.fileno()
+        try:
+            self.proc = subprocess.Popen(
+                [sys.executable, "-c", "import sys; from cosim.record.proc import main; main(sys.argv[1:])",
+                 str(r_ops), str(w_back), str(fd_file)],
+                pass_fds=(r_ops, w_back, fd_file), stdin=subprocess.DEVNULL, env=env, start_new_session=True)
+        except BaseException:
+            for fd in (r_ops, w_ops, r_back, w_back):
+                os.close(fd)
+            raise
+        finally:
+            file.close()  # the writer has its own descriptor
+        os.close(r_ops)
+        os.close(w_back)
+        self.pid = self.proc.pid
+        self._out: int | None = w_ops  # closed in close()
+        self._in = r_back  # closed by the reader thread
+        self._token = 0
+        self._reader = threading.Thread(target=self._read, name="cosim-mcap-answers", daemon=True)
+        self._reader.start()
+        self.sync([("init", init)])  # header, metadata and attachments are on disk when the recorder returns
+
+    def _read(self) -> None:
+        try:
+            while (got := receive(self._in)) is not None:
+                self.answer(got[0])
+        finally:
+            os.close(self._in)
+            if not self._closed.is_set() and self.error is None:
+                self.error = f"the MCAP writer process ended unexpectedly (exit code {self.proc.poll()})"
+            for ev in list(self._acks.values()):
+                ev.set()
+            self._closed.set()
+
+    def send(self, ops: list[tuple], buffers: Sequence[bytes] = ()) -> None:
+        try:
+            if self._out is None:
+                raise BrokenPipeError
+            send(self._out, ops, buffers)
+        except BrokenPipeError:  # the writer is gone
+            self._reader.join(timeout=5)
+            raise RecorderError(self.error or "the MCAP writer process is gone") from None
+
+    def sync(self, ops: list[tuple], buffers: Sequence[bytes] = ()) -> None:
+        """Send ``ops`` (with their ticks' ``buffers``) and a flush, and wait until the writer has done them."""
+        self._token += 1
+        ev = self._acks[self._token] = threading.Event()
+        self.send([*ops, ("flush", self._token)], buffers)
+        ev.wait()
+
+    def close(self, ops: list[tuple], buffers: Sequence[bytes] = ()) -> None:
+        """Send ``ops`` (with their ticks' ``buffers``) and ``close``, then wait for the writer to finish the file
+        and exit."""
+        try:
+            with contextlib.suppress(RecorderError):
+                self.send([*ops, ("close",)], buffers)
+        finally:
+            if self._out is not None:
+                os.close(self._out)
+                self._out = None
+            self._closed.wait()
+            self._reader.join()
+            self.proc.wait()
 
 
 def _yield_to_the_simulation() -> None:

@@ -16,11 +16,12 @@ import orjson
 from mcap.reader import make_reader
 from mcap.records import Attachment, Channel, DataEnd, Footer, Header, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
-from mcap.writer import CompressionType, Writer
+from mcap.writer import Writer
 
 from cosim.errors import DataError
 from cosim.record import encode as fx
 from cosim.record import types as rt
+from cosim.record.sink import COMPRESSION
 from cosim.record.types import MavlinkFrame, StaticScene, TickRecord
 from cosim.world.geo import GeoFrame
 
@@ -411,9 +412,6 @@ class RecoverReport:
                 f"{self.metadata} metadata into {self.out}: {what}")
 
 
-_COMPRESSIONS = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
-
-
 def recover(path: str | os.PathLike[str], out: str | os.PathLike[str], *, compression: str = "zstd",
             chunk_size: int = 1 << 20) -> RecoverReport:
     """Copy every record that can be read from a (possibly truncated) MCAP file into a finished one.
@@ -435,7 +433,7 @@ def recover(path: str | os.PathLike[str], out: str | os.PathLike[str], *, compre
             raise DataError("not an MCAP file (bad magic)", file=src)
         fin.seek(0)
         with open(dst, "wb") as fout:
-            w = Writer(fout, chunk_size=chunk_size, compression=_COMPRESSIONS[compression])
+            w = Writer(fout, chunk_size=chunk_size, compression=COMPRESSION[compression])
             schema_map: dict[int, int] = {0: 0}
             chan_map: dict[int, int] = {}
             started = False

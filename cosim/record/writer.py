@@ -15,24 +15,19 @@ salvages a file that was never finished.
 from __future__ import annotations
 
 import atexit
-import contextlib
-import fcntl
 import math
 import os
 import signal
-import subprocess
-import sys
 import threading
 import warnings
 import weakref
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from time import monotonic
-from typing import Any, BinaryIO
+from typing import BinaryIO
 
 import numpy as np
 
-import cosim
 from cosim.errors import CosimError
 from cosim.record import proc
 from cosim.record import types as rt
@@ -40,10 +35,11 @@ from cosim.record.sink import COMPRESSION, LIBRARY, LOG_LEVELS, channel_specs, n
 from cosim.record.types import StaticScene, TickRecord
 from cosim.world.geo import GeoFrame
 
+RecorderError = proc.RecorderError
+
 __all__ = ["LIBRARY", "Recorder", "RecorderClosedError", "RecorderError", "install_signal_handlers"]
 
 WRITERS = ("process", "inline")
-_PIPE_BYTES = 1 << 20  # the hand-off pipe's capacity (Linux): ~100 paper-scale ticks of slack for the writer
 _MAX_HELD_FRAMES = 512  # MAVLink frames / log lines held back for the next hand-off before they go alone
 #: with a flush thread, ticks coming within HOLD_S of the last hand-off wait and go together (one pipe write for
 #: several ticks), at most MAX_HELD_TICKS of them; the writer process looks at its input every ``proc.POLL_S``
@@ -55,10 +51,6 @@ MavlinkFrames = Iterable[tuple[str, int, bytes]]
 
 class RecorderClosedError(RuntimeError):
     """A write after :meth:`Recorder.close`."""
-
-
-class RecorderError(RuntimeError):
-    """The writer process failed (its traceback is in the message) or ended unexpectedly."""
 
 
 class _SignalDeferral:
@@ -88,132 +80,6 @@ class _SignalDeferral:
             self.pending = signum
             return True
         return False
-
-
-class _Answers:
-    """The recorder's side of the answers of an :class:`~cosim.record.proc.Applier`: acks, errors, mirrored
-    payloads, the end of the file."""
-
-    def __init__(self) -> None:
-        self.error: str | None = None
-        self.mirror: Callable[[str, int, bytes], None] | None = None
-        self._acks: dict[int, threading.Event] = {}
-        self._closed = threading.Event()
-
-    def answer(self, msg: tuple) -> None:
-        kind = msg[0]
-        if kind == "mirror":
-            fn = self.mirror
-            if fn is not None:
-                for topic, ns, data in msg[1]:
-                    try:
-                        fn(topic, ns, data)
-                    except Exception as exc:  # noqa: BLE001 - reported on the next write
-                        self.error = self.error or f"the live mirror failed: {exc!r}"
-        elif kind == "ack":
-            ev = self._acks.pop(msg[1], None)
-            if ev is not None:
-                ev.set()
-        elif kind == "error":
-            self.error = self.error or msg[1]
-        elif kind == "closed":
-            self._closed.set()
-
-
-class _InlineWriter(_Answers):
-    """The operations applied at once in the recorder's own process, to the same sink the writer process drives."""
-
-    pid = None
-
-    def __init__(self, file: BinaryIO, init: dict[str, Any]):
-        super().__init__()
-        self._applier = proc.Applier(file, self.answer)
-        self.sync([("init", init)])
-
-    def send(self, ops: list[tuple], buffers: Sequence[bytes] = ()) -> None:
-        self._applier.apply_batch(ops, memoryview(b"".join(buffers)))
-
-    def sync(self, ops: list[tuple], buffers: Sequence[bytes] = ()) -> None:
-        self.send([*ops, ("flush", None)], buffers)
-
-    def close(self, ops: list[tuple], buffers: Sequence[bytes] = ()) -> None:
-        self.send([*ops, ("close",)], buffers)
-
-
-class _WriterProcess(_Answers):
-    """The recorder's end of the writer process (``cosim.record.proc``): operations out, answers in."""
-
-    def __init__(self, file: BinaryIO, init: dict[str, Any]):
-        super().__init__()
-        r_ops, w_ops = os.pipe()
-        r_back, w_back = os.pipe()
-        with contextlib.suppress(AttributeError, OSError):  # a larger pipe absorbs the writer's hiccups
-            fcntl.fcntl(w_ops, fcntl.F_SETPIPE_SZ, _PIPE_BYTES)  # type: ignore[attr-defined]
-        root = str(Path(cosim.__file__).resolve().parents[1])  # the child imports the same cosim
-        env = {**os.environ, "PYTHONPATH": os.pathsep.join([root, *filter(None, [os.environ.get("PYTHONPATH")])])}
-        fd_file = file.fileno()
-        try:
-            self.proc = subprocess.Popen(
-                [sys.executable, "-c", "import sys; from cosim.record.proc import main; main(sys.argv[1:])",
-                 str(r_ops), str(w_back), str(fd_file)],
-                pass_fds=(r_ops, w_back, fd_file), stdin=subprocess.DEVNULL, env=env, start_new_session=True)
-        except BaseException:
-            for fd in (r_ops, w_ops, r_back, w_back):
-                os.close(fd)
-            raise
-        finally:
-            file.close()  # the writer has its own descriptor
-        os.close(r_ops)
-        os.close(w_back)
-        self.pid = self.proc.pid
-        self._out: int | None = w_ops  # closed in close()
-        self._in = r_back  # closed by the reader thread
-        self._token = 0
-        self._reader = threading.Thread(target=self._read, name="cosim-mcap-answers", daemon=True)
-        self._reader.start()
-        self.sync([("init", init)])  # header, metadata and attachments are on disk when the recorder returns
-
-    def _read(self) -> None:
-        try:
-            while (got := proc.receive(self._in)) is not None:
-                self.answer(got[0])
-        finally:
-            os.close(self._in)
-            if not self._closed.is_set() and self.error is None:
-                self.error = f"the MCAP writer process ended unexpectedly (exit code {self.proc.poll()})"
-            for ev in list(self._acks.values()):
-                ev.set()
-            self._closed.set()
-
-    def send(self, ops: list[tuple], buffers: Sequence[bytes] = ()) -> None:
-        try:
-            if self._out is None:
-                raise BrokenPipeError
-            proc.send(self._out, ops, buffers)
-        except BrokenPipeError:  # the writer is gone
-            self._reader.join(timeout=5)
-            raise RecorderError(self.error or "the MCAP writer process is gone") from None
-
-    def sync(self, ops: list[tuple], buffers: Sequence[bytes] = ()) -> None:
-        """Send ``ops`` (with their ticks' ``buffers``) and a flush, and wait until the writer has done them."""
-        self._token += 1
-        ev = self._acks[self._token] = threading.Event()
-        self.send([*ops, ("flush", self._token)], buffers)
-        ev.wait()
-
-    def close(self, ops: list[tuple], buffers: Sequence[bytes] = ()) -> None:
-        """Send ``ops`` (with their ticks' ``buffers``) and ``close``, then wait for the writer to finish the file
-        and exit."""
-        try:
-            with contextlib.suppress(RecorderError):
-                self.send([*ops, ("close",)], buffers)
-        finally:
-            if self._out is not None:
-                os.close(self._out)
-                self._out = None
-            self._closed.wait()
-            self._reader.join()
-            self.proc.wait()
 
 
 class Recorder:
@@ -262,17 +128,17 @@ class Recorder:
             file: BinaryIO = open(self.path, "wb")  # noqa: SIM115 (closed by the sink or the writer process)
         except OSError as exc:
             raise CosimError(f"cannot create the log: {exc.strerror}", file=self.path) from None
-        self._writer: _WriterProcess | _InlineWriter
+        self._writer: proc.WriterProcess | proc.InlineWriter
         if writer == "process":
             try:
-                self._writer = _WriterProcess(file, init)
+                self._writer = proc.WriterProcess(file, init)
             except OSError as exc:  # no subprocess here (a sandbox, resource limits): write inline
                 warnings.warn(f"cannot start the MCAP writer process ({exc}); writing inline", RuntimeWarning,
                               stacklevel=2)
                 writer = "inline"
                 file = open(self.path, "wb")  # noqa: SIM115
         if writer == "inline":
-            self._writer = _InlineWriter(file, init)
+            self._writer = proc.InlineWriter(file, init)
         self.writer = writer
         if mirror is not None:
             self.mirror = mirror  # gets (topic, log_time_ns, payload) of every message, e.g. a live Foxglove server
