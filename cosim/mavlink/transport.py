@@ -1,8 +1,8 @@
 """Links between the vehicles and their clients: a UDP socket per endpoint, an in-process queue pair.
 
-Every inbound datagram is parsed on its own: the parser's buffer is cleared before and after it, so a
-truncated datagram can never swallow the start of the next one (a pymavlink pitfall: its parse buffer
-otherwise carries over). Bad frames are dropped and counted by kind, never raised.
+Every inbound datagram is parsed on its own, cut into frames and each frame decoded by pymavlink, so a
+truncated datagram can never swallow the start of the next one (as a stream parser's carried-over buffer
+would). Bad frames are dropped and counted by kind, never raised.
 """
 
 from __future__ import annotations
@@ -48,6 +48,12 @@ class LinkStats:
         return {f.name: getattr(self, f.name) for f in fields(self)}
 
 
+_V1, _V2 = mavlink2.PROTOCOL_MARKER_V1, mavlink2.PROTOCOL_MARKER_V2
+_FRAME_V1 = mavlink2.HEADER_LEN_V1 + 2  # header + CRC around the payload
+_FRAME_V2 = mavlink2.HEADER_LEN_V2 + 2
+_SIGNED, _SIGNATURE = mavlink2.MAVLINK_IFLAG_SIGNED, mavlink2.MAVLINK_SIGNATURE_BLOCK_LEN
+
+
 class Parser:
     """A per-datagram MAVLink parser over pymavlink's common dialect (MAVLink 1 and 2 frames).
 
@@ -66,49 +72,58 @@ class Parser:
         self._allowed = signing.allowed_ids if signing is not None else frozenset()
         self._streams: dict[tuple[int, int, int], int] = {}
 
-    def _reset(self) -> None:
-        m = self._mav
-        m.buf = bytearray()
-        m.buf_index = 0
-        m.expected_length = mavlink2.HEADER_LEN_V1 + 2
-        m.have_prefix_error = False
-
     def parse(self, data: bytes, stats: LinkStats) -> list[mavlink2.MAVLink_message]:
         """The good messages in one datagram (at most MAX_FRAMES_PER_DATAGRAM); everything else is counted in
-        ``stats`` and dropped."""
-        m = self._mav
+        ``stats`` and dropped.
+
+        The datagram is cut into frames by their start marker, length and incompat flags (as pymavlink's stream
+        parser reads them) and each frame is decoded by pymavlink's ``MAVLink.decode``. A run of bytes before a
+        start marker is one malformed item; a datagram that ends inside a frame counts ``truncated``.
+        """
         out: list[mavlink2.MAVLink_message] = []
-        self._reset()
+        buf = bytearray(data)
+        end, i, n = len(buf), 0, 0
+        decode = self._mav.decode
         try:
-            msg = m.parse_char(data)
-            n = 0
-            while msg is not None:
+            while i < end:
                 n += 1
                 if n > MAX_FRAMES_PER_DATAGRAM:
                     stats.overflow += 1
                     break
-                self._classify(msg, stats, out)
-                msg = m.parse_char(b"")
-            else:
-                if m.buf_len() > 0:
+                magic = buf[i]
+                if magic != _V2 and magic != _V1:  # skip to the next start marker
+                    starts = [k for k in (buf.find(_V2, i), buf.find(_V1, i)) if k >= 0]
+                    i = min(starts) if starts else end
+                    stats.malformed += 1
+                    continue
+                if end - i < 3:
                     stats.truncated += 1
-        except Exception:  # noqa: BLE001 - pymavlink may raise anything on hostile input; drop the datagram
+                    break
+                flags = buf[i + 2]
+                size = buf[i + 1] + (_FRAME_V2 + (_SIGNATURE if flags & _SIGNED else 0) if magic == _V2 else _FRAME_V1)
+                if i + size > end:
+                    stats.truncated += 1
+                    break
+                frame = buf[i:i + size]
+                i += size
+                if magic == _V2 and flags & ~_SIGNED:
+                    stats.malformed += 1  # an incompat flag we do not know
+                    continue
+                try:
+                    msg = decode(frame)
+                except mavlink2.MAVError as exc:
+                    if str(exc.message).startswith("invalid MAVLink CRC"):
+                        stats.bad_crc += 1
+                    else:
+                        stats.malformed += 1
+                    continue
+                if isinstance(msg, mavlink2.MAVLink_unknown):
+                    stats.unknown += 1
+                elif self._signing is None or self._signature_ok(msg, stats):
+                    out.append(msg)
+        except Exception:  # noqa: BLE001 - pymavlink may raise anything on hostile input; drop the rest
             stats.malformed += 1
-        finally:
-            self._reset()
         return out
-
-    def _classify(self, msg: mavlink2.MAVLink_message, stats: LinkStats, out: list[mavlink2.MAVLink_message]) -> None:
-        if isinstance(msg, mavlink2.MAVLink_bad_data):
-            reason = str(getattr(msg, "reason", ""))
-            if reason.startswith("invalid MAVLink CRC"):
-                stats.bad_crc += 1
-            else:
-                stats.malformed += 1
-        elif isinstance(msg, mavlink2.MAVLink_unknown):
-            stats.unknown += 1
-        elif self._signing is None or self._signature_ok(msg, stats):
-            out.append(msg)
 
     def _signature_ok(self, msg: mavlink2.MAVLink_message, stats: LinkStats) -> bool:
         buf = bytes(msg.get_msgbuf())

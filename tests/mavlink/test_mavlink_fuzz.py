@@ -17,8 +17,9 @@ from hypothesis import strategies as st
 from mavlink_helpers import HOME3, Client, Clock, make_fleet
 from pymavlink.dialects.v20 import common as mavlink2
 
-from cosim.mavlink import Fleet, Mode, Signing
+from cosim.mavlink import Fleet, LinkStats, Mode, Signing
 from cosim.mavlink.px4 import PARAMS, TUNNEL_POWER_SPLIT
+from cosim.mavlink.transport import MAX_FRAMES_PER_DATAGRAM, Parser
 
 SETTINGS = settings(max_examples=250, deadline=None, derandomize=True,
                     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
@@ -131,6 +132,56 @@ def test_wrong_targets_change_nothing(fleet: Fleet, sysid: int, compid: int, whi
     fleet.poll()
     assert snapshot(fleet) == before
     assert fleet.stats["gcs"]["wrong_target"] == wrong + 1
+
+
+def stream_parse(data: bytes) -> tuple[list[bytes], LinkStats]:
+    """What pymavlink's byte-wise stream parser (robust_parsing) makes of one datagram, counted by kind as
+    ``Parser.parse`` counts: its frames and its drops."""
+    mav, stats, out = mavlink2.MAVLink(None, 0, 0), LinkStats(), []
+    mav.robust_parsing = True
+    try:
+        msg, n = mav.parse_char(data), 0
+        while msg is not None:
+            n += 1
+            if n > MAX_FRAMES_PER_DATAGRAM:
+                stats.overflow += 1
+                break
+            if isinstance(msg, mavlink2.MAVLink_bad_data):
+                if str(msg.reason).startswith("invalid MAVLink CRC"):
+                    stats.bad_crc += 1
+                else:
+                    stats.malformed += 1
+            elif isinstance(msg, mavlink2.MAVLink_unknown):
+                stats.unknown += 1
+            else:
+                out.append(bytes(msg.get_msgbuf()))
+            msg = mav.parse_char(b"")
+        else:
+            if mav.buf_len() > 0:
+                stats.truncated += 1
+    except Exception:  # noqa: BLE001
+        stats.malformed += 1
+    return out, stats
+
+
+_PIECES = [*BASE, b"\xfd", b"\xfe", b"\x00\x01", bytes(GCS_ENC.heartbeat_encode(6, 8, 0, 0, 4).pack(GCS_ENC)),
+           mavlink2.MAVLink_command_long_message(1, 1, 21, 0, 0, 0, 0, 0, 0, 0, 0).pack(GCS_ENC, force_mavlink1=True),
+           bytes.fromhex("fd0900000a01017f7f7f0000000000000000000000"),  # an unknown message id
+           bytes.fromhex("fd0902000a01017f7f7f0000000000000000000000")]  # an unknown incompat flag
+
+
+@SETTINGS
+@given(st.lists(st.one_of(st.sampled_from(_PIECES), st.binary(max_size=40),
+                          st.sampled_from(_PIECES).map(lambda b: b[:len(b) // 2])), max_size=80))
+def test_parser_counts_as_pymavlinks_stream_parser(pieces: list[bytes]) -> None:
+    """Cutting a datagram into frames and decoding each with pymavlink gives the frames and the drop counters
+    that pymavlink's byte-wise parser gives."""
+    data = b"".join(pieces)
+    stats = LinkStats()
+    got = [bytes(m.get_msgbuf()) for m in Parser(None).parse(data, stats)]
+    want, want_stats = stream_parse(data)
+    assert got == want
+    assert stats == want_stats
 
 
 floats = st.floats(width=32, allow_nan=True, allow_infinity=True)
