@@ -270,21 +270,27 @@ class Fleet:
         self._feed(self._transports[transport], [(bytes(data), addr)])
 
     def _feed(self, tr: Transport, datagrams: list[tuple[bytes, Address | None]]) -> None:
-        """One link's datagrams, in order: every frame decoded by the link's parser, then dispatched."""
-        by_sysid, stats, name = self._by_sysid, tr.stats, tr.name
+        """One link's datagrams, in order: every frame decoded by the link's parser, recorded, then dispatched."""
+        by_sysid, stats, name, handle, frames = self._by_sysid, tr.stats, tr.name, self._dispatcher.handle, self._frames
         for data, addr in datagrams:
             stats.rx_datagrams += 1
             wall = self._clock()
+            accepted = 0
             for msg in tr.parser.parse(data, stats):
                 sysid = msg.get_srcSystem()
                 if sysid in by_sysid:  # a router looping our own traffic back
                     stats.own_echo += 1
                     continue
-                stats.rx_frames += 1
+                accepted += 1
+                if frames is not None:
+                    if len(frames) == frames.maxlen:
+                        self.counters["frames_overflow"] += 1
+                    target = getattr(msg, "target_system", 0)
+                    frames.append(Frame(wall, "in", name, target if target in by_sysid else 0, bytes(msg.get_msgbuf())))
+                handle(tr, Source(name, sysid, msg.get_srcComponent()), addr, msg)
+            if accepted:
+                stats.rx_frames += accepted
                 tr.note_client(addr, wall)
-                target = getattr(msg, "target_system", 0)
-                self._record(wall, "in", name, target if target in by_sysid else 0, msg.get_msgbuf())
-                self._dispatcher.handle(tr, Source(name, sysid, msg.get_srcComponent()), addr, msg)
 
     def _reply(self, tr: Transport, v: Vehicle, addr: Address | None, msg: Any) -> None:
         self._broadcast(tr, v, msg, [addr])

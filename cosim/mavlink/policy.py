@@ -57,14 +57,15 @@ class PolicyLink:
         self.inbox: deque[Any] = deque(maxlen=10_000)  # non-ACK replies (PARAM_VALUE, telemetry if asked for)
 
     def _pack(self, msg: Any) -> bytes:
-        data = msg.pack(self._mav)
-        self._mav.seq = (self._mav.seq + 1) & 0xFF
+        mav = self._mav
+        data = msg.pack(mav)
+        mav.seq = (mav.seq + 1) & 0xFF
         self.stats.tx_frames += 1
         return data
 
-    def _setpoint(self, sysid: int, t_ms: int, ve: float, vn: float, vu: float) -> bytes:
-        return self._pack(_SETPOINT(t_ms, sysid, px4.VEHICLE_COMPID, mavlink2.MAV_FRAME_LOCAL_NED, px4.MASK_VELOCITY,
-                                    0.0, 0.0, 0.0, vn, ve, -vu, 0.0, 0.0, 0.0, 0.0, 0.0))
+    def _setpoint(self, sysid: int, t_ms: int, ve: float, vn: float, vu: float) -> Any:
+        return _SETPOINT(t_ms, sysid, px4.VEHICLE_COMPID, mavlink2.MAV_FRAME_LOCAL_NED, px4.MASK_VELOCITY,
+                         0.0, 0.0, 0.0, vn, ve, -vu, 0.0, 0.0, 0.0, 0.0, 0.0)
 
     def send_actions(self, vel_enu: np.ndarray, power_split: np.ndarray | None = None) -> None:
         """One tick's action: velocities (n, 3) ENU m/s and, if m > 0, the split (n, m).
@@ -77,21 +78,23 @@ class PolicyLink:
         vel = np.asarray(vel_enu, dtype=float)
         if vel.shape != (n, 3):
             raise ValueError(f"vel_enu must be a finite ({n}, 3) array, got shape {vel.shape}")
+        ok = np.abs(vel).max() <= _F32_MAX  # (False for NaN)
         split = None
         if power_split is not None and m > 0:
             split = np.asarray(power_split, dtype=float)
             if split.shape != (n, m):
                 raise ValueError(f"power_split must be a finite ({n}, {m}) array, got shape {split.shape}")
-        if not ((np.abs(vel) <= _F32_MAX).all() and (split is None or (np.abs(split) <= _F32_MAX).all())):
+            ok = ok and np.abs(split).max() <= _F32_MAX
+        if not ok:
             raise ValueError("vel_enu and power_split must be finite float32 values (MAVLink's type)")
         t_ms = self._time_boot_ms()
-        frames = []
+        msgs = []
         for i, (sysid, (ve, vn, vu)) in enumerate(zip(self.sysids, vel.tolist(), strict=True)):
-            frames.append(self._setpoint(sysid, t_ms, ve, vn, vu))  # (pymavlink rounds to float32)
+            msgs.append(self._setpoint(sysid, t_ms, ve, vn, vu))  # (pymavlink rounds to float32)
             if split is not None:
-                for p in power_split_payloads(t_ms, split[i]):
-                    frames.append(self._pack(_TUNNEL(sysid, px4.VEHICLE_COMPID, px4.TUNNEL_POWER_SPLIT, len(p),
-                                                     p.ljust(TUNNEL_PAYLOAD_LEN, b"\0"))))
+                msgs += [_TUNNEL(sysid, px4.VEHICLE_COMPID, px4.TUNNEL_POWER_SPLIT, len(p),
+                                 p.ljust(TUNNEL_PAYLOAD_LEN, b"\0")) for p in power_split_payloads(t_ms, split[i])]
+        frames = [self._pack(msg) for msg in msgs]
         for k in range(0, len(frames), MAX_FRAMES_PER_DATAGRAM):
             self._tr.client_send(b"".join(frames[k:k + MAX_FRAMES_PER_DATAGRAM]))
 
@@ -138,7 +141,7 @@ class PolicyLink:
         main, sub = Mode.OFFBOARD.value
         for i in idx:
             sysid = self.sysids[i]
-            self._tr.client_send(self._setpoint(sysid, t_ms, *vel[i].tolist()))
+            self._tr.client_send(self._pack(self._setpoint(sysid, t_ms, *vel[i].tolist())))
             self._send_command(sysid, arm, 1.0)
             self._send_command(sysid, mode, float(mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(main), float(sub))
         self._serve()

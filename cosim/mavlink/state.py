@@ -49,7 +49,7 @@ class FleetState:
         self.pos = self.home.copy()
         self.vel = np.zeros((self.n, 3))
         self.battery = np.ones(self.n)
-        self.voltage = default_voltage(self.battery)  # V
+        self._voltage: np.ndarray | None = None  # V; None: default_voltage(battery), computed when asked
         self._ground_z = self.home[:, 2].copy()
         self._ground_fn: GroundFn | None = None
         self.heading = np.zeros(self.n)  # compass (NED yaw), rad
@@ -70,19 +70,27 @@ class FleetState:
         heading = _finite(heading_rad, n, "heading_rad")
         ground = None if ground_z_m is None or callable(ground_z_m) else _finite(ground_z_m, n, "ground_z_m")
         if heading is None:  # the course, where the UAV moves fast enough to have one
-            moving = np.hypot(vel[:, 0], vel[:, 1]) > HEADING_MIN_SPEED_MPS
-            heading = np.where(moving, np.arctan2(vel[:, 0], vel[:, 1]), self.heading)
+            vx, vy = vel[:, 0], vel[:, 1]
+            heading = self.heading.copy()
+            np.arctan2(vx, vy, out=heading, where=np.hypot(vx, vy) > HEADING_MIN_SPEED_MPS)
         if self.have_state and t_sim_s > self.t_sim:
             self.dt_last = float(t_sim_s) - self.t_sim
         self.t_sim = float(t_sim_s)
         self.pos, self.vel, self.battery, self.heading = pos, vel, bat, heading
-        self.voltage = default_voltage(bat) if voltage is None else voltage
+        self._voltage = voltage
         if callable(ground_z_m):
             self._ground_fn = ground_z_m
         elif ground is not None:
             self._ground_z, self._ground_fn = ground, None
         self.have_state = True
         self._geo = None
+
+    @property
+    def voltage(self) -> np.ndarray:
+        """Battery voltage of each UAV, V: the published one, else ``default_voltage`` of the fraction."""
+        if self._voltage is None:
+            self._voltage = default_voltage(self.battery)
+        return self._voltage
 
     @property
     def ground_z(self) -> np.ndarray:
