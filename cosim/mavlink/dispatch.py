@@ -100,7 +100,7 @@ class Dispatcher:
         if m.payload_type != px4.TUNNEL_POWER_SPLIT:
             return
         for v in self._targets(tr, m.target_system, m.target_component, broadcast=False):
-            if not v.handle_power_split(bytes(m.payload[:min(int(m.payload_length), len(m.payload))]), src):
+            if not v.handle_power_split(bytes(m.payload[:m.payload_length]), src):
                 self.counters["splits_rejected"] += 1
 
     def _on_param_list(self, tr: Transport, src: Source, addr: Address | None, m: Any) -> None:

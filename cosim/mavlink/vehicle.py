@@ -268,21 +268,21 @@ class Vehicle:
 
     def velocity_enu(self) -> np.ndarray:
         """The velocity the current mode commands, ENU m/s (zero when disarmed)."""
-        out = np.zeros(3)
         if not self.armed or not self.state.have_state:
-            return out
-        pos, p = self.pos, self.params
+            return np.zeros(3)
         if self.mode is Mode.OFFBOARD:
             sp = self.setpoints.get(self.owner) if self.owner is not None else None
             if sp is None:
-                return out
+                return np.zeros(3)
             v = sp.vel_enu.copy() if sp.pos_enu is None else sp.vel_enu + self._towards(sp.pos_enu)
             if self.owner != self.policy:  # PX4 limits an outside client; the env limits the policy
+                p = self.params
                 vxy = math.hypot(v[0], v[1])
                 if vxy > p["MPC_XY_VEL_MAX"]:
                     v[:2] *= p["MPC_XY_VEL_MAX"] / vxy
                 v[2] = _clip(v[2], -p["MPC_Z_VEL_MAX_DN"], p["MPC_Z_VEL_MAX_UP"])
             return v
+        out, pos, p = np.zeros(3), self.pos, self.params
         if self.mode is Mode.HOLD:
             return self._towards(self.hold_target) if self.hold_target is not None else out
         if self.mode is Mode.TAKEOFF:
