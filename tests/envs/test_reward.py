@@ -21,6 +21,7 @@ from cosim.envs.urban.reward import (
     separation,
     sinr_change,
     total,
+    weighted_terms,
 )
 from tests.conftest import write_tiny_scenario
 
@@ -124,12 +125,27 @@ def test_reward_terms_weigh_each_term_by_name():
     r = total(terms)
     np.testing.assert_allclose(r, [21.15, -12.625], rtol=1e-12)
     assert r.tolist() == [sum(float(t[i]) for t in terms.values()) for i in range(2)]  # the same float
+    rows = weighted_terms(cfg, prev, cur, np.array([200.0, 1000.0]), np.array([100.0, 50.0]), np.array([0.0, 45.0]),
+                          np.array([True, True]), ev)
+    assert rows.shape == (len(REWARD_TERMS), 2) and total(rows).tolist() == r.tolist()
     # a weight set to 0 removes its term only
     zero = reward_terms(UrbanConfig(reward=dataclasses.replace(w, separation=0.0)), prev, cur,
                         np.array([200.0, 1000.0]), np.array([100.0, 50.0]), np.array([0.0, 45.0]),
                         np.array([True, True]), ev)
     assert zero["separation"].tolist() == [0.0, 0.0]
     assert all(zero[k].tolist() == terms[k].tolist() for k in REWARD_TERMS if k != "separation")
+
+
+def test_total_adds_the_terms_one_after_the_other():
+    """r is the same float as Python's sum of one UAV's terms, for any number of UAVs (a pairwise sum, as
+    np.add.reduce does over the terms of a single UAV, differs on such values)."""
+    rng = np.random.default_rng(3)
+    for n in (1, 2, 4):
+        for _ in range(50):
+            rows = rng.standard_normal((len(REWARD_TERMS), n)) * 10.0 ** rng.integers(-8, 8, (len(REWARD_TERMS), n))
+            want = [sum(float(v) for v in rows[:, i]) for i in range(n)]
+            assert total(rows).tolist() == want
+            assert total(dict(zip(REWARD_TERMS, rows, strict=True))).tolist() == want
 
 
 def test_leaving_the_box_counts_only_without_a_crash():

@@ -46,17 +46,16 @@ def _check_finite(seen: list[tuple[str, np.ndarray]]) -> None:
 def velocity_from_action(act_xyz: np.ndarray, alive: np.ndarray, v_xy_mps: float, v_z_mps: float) -> np.ndarray:
     """``a[:3] * (v_xy, v_xy, v_z)``, the horizontal speed then capped at v_xy; 0 for finished UAVs."""
     vel = clip_velocity(act_xyz * np.array([v_xy_mps, v_xy_mps, v_z_mps]), v_xy_mps, v_z_mps)
-    vel[~alive] = 0.0
-    return vel
+    return np.where(alive[:, None], vel, 0.0)
 
 
 def masked_softmax(logits: np.ndarray) -> np.ndarray:
     """Row-wise softmax over the finite entries; all-masked rows give zeros."""
     z = np.where(np.isfinite(logits), logits, -np.inf)
-    mx = z.max(axis=1, keepdims=True)
+    mx = np.maximum.reduce(z, axis=1, keepdims=True)  # (= z.max(axis=1, keepdims=True), without its wrapper)
     mx = np.where(np.isfinite(mx), mx, 0.0)
     e = np.exp(z - mx)  # exactly 0 on the masked entries (exp(-inf))
-    s = e.sum(axis=1, keepdims=True)
+    s = np.add.reduce(e, axis=1, keepdims=True)
     return e / np.where(s > 0, s, 1.0)  # all-masked rows: 0 / 1
 
 
@@ -72,6 +71,8 @@ def clip_setpoints(vel_enu: np.ndarray, split: np.ndarray, alive: np.ndarray, co
     (NaN -> 0, +-inf -> the largest float), 0 elsewhere. A non-finite velocity raises :class:`ActionError`."""
     if not np.isfinite(vel_enu).all():
         raise ActionError("velocity setpoints must be finite")
-    v = clip_velocity(vel_enu, v_xy_mps, v_z_mps)
-    v[~alive] = 0.0
-    return v, np.where(connected, np.nan_to_num(split), 0.0)
+    v = np.where(alive[:, None], clip_velocity(vel_enu, v_xy_mps, v_z_mps), 0.0)
+    s = np.where(connected, split, 0.0)
+    if not np.isfinite(s).all():  # (rare: np.nan_to_num costs as much as the rest)
+        s = np.nan_to_num(s)
+    return v, s

@@ -22,7 +22,7 @@ from cosim.envs.urban.events import max_surface_along, step_events
 from cosim.envs.urban.map_state import MapCache, MapState
 from cosim.envs.urban.metrics import EpisodeMetrics
 from cosim.envs.urban.observe import OBS_CLIP, AreaScale, measure, obs_layout, observe
-from cosim.envs.urban.reward import reward_terms, total
+from cosim.envs.urban.reward import TERMS, total, weighted_terms
 from cosim.errors import CosimError
 from cosim.radio.qos import ServiceProcess
 from cosim.traffic.session import PedestrianSession
@@ -182,7 +182,7 @@ class UrbanEnv(ParallelEnv):
         z_surface = max_surface_along(ms.world.dsm, old, self.pos)
         ev = step_events(self.pos, flying, z_surface, cur["d_D"], cur["d_u"], self.energy.depleted, *self._box,
                          sc.episode.d_end_m, cfg.uav_collision_m)
-        terms = reward_terms(cfg, self._prev, cur, energy_j, self.pos[:, 2], z_surface, flying, ev)
+        terms = weighted_terms(cfg, self._prev, cur, energy_j, self.pos[:, 2], z_surface, flying, ev)
         r = np.where(flying, total(terms), 0.0)
         done = ev.done
         truncate = self.t_s >= sc.episode.t_end_s - 1e-9
@@ -193,10 +193,9 @@ class UrbanEnv(ParallelEnv):
         self.uav_soc = self.energy.soc
         return self._outputs(r, terms, flying, done, truncate)
 
-    def _outputs(self, r: np.ndarray, terms: dict[str, np.ndarray], flying: np.ndarray, done: np.ndarray,
-                 truncate: bool):
+    def _outputs(self, r: np.ndarray, terms: np.ndarray, flying: np.ndarray, done: np.ndarray, truncate: bool):
         """The step's (observations, rewards, terminations, truncations, infos) by agent; ends the episode's
-        agent list when every UAV has finished or at T_end."""
+        agent list when every UAV has finished or at T_end. ``terms``: :func:`~.reward.weighted_terms`' rows."""
         cfg = self.config
         mt = self.metrics
         cur = self._prev
@@ -209,11 +208,11 @@ class UrbanEnv(ParallelEnv):
             trunc_v = ~ended & over
         else:
             term_v = done
-            trunc_v = np.full(self.n_uav, truncate) & ~done
+            trunc_v = ~done & truncate
         # per-agent values as Python scalars, converted once per array
         r_l, term_l, trunc_l, done_l = r.tolist(), term_v.tolist(), trunc_v.tolist(), done.tolist()
         qos_l, sinr_l, d_l = cur["qos"].tolist(), self.radio_tick.sinr_ub_db.tolist(), cur["d_D"].tolist()
-        terms_l = {k: v.tolist() for k, v in terms.items()}
+        terms_l = terms.T.tolist()  # (per UAV: its terms in TERMS order)
         fly_l = flying.tolist()
         ec_l, soc_l = self.uav_ec_j.tolist(), self.uav_soc.tolist()
         rewards: dict[str, float] = {}
@@ -223,7 +222,7 @@ class UrbanEnv(ParallelEnv):
         for a in agents:
             i = self._index[a]
             rewards[a], terms_d[a], truncs[a] = r_l[i], term_l[i], trunc_l[i]
-            breakdown = {k: v[i] for k, v in terms_l.items()} if fly_l[i] else dict.fromkeys(terms_l, 0.0)
+            breakdown = dict(zip(TERMS, terms_l[i], strict=True)) if fly_l[i] else dict.fromkeys(TERMS, 0.0)
             infos[a] = {"reward_secondary": qos_l[i], "qos": qos_l[i], "sinr_ub_db": sinr_l[i], "energy_j": ec_l[i],
                         "battery_frac": soc_l[i], "distance_m": d_l[i], "reward_terms": breakdown}
             if done_l[i] or truncate:
@@ -234,7 +233,7 @@ class UrbanEnv(ParallelEnv):
         elif cfg.keep_finished:
             self.agents = [] if not self.alive.any() else agents
         else:
-            self.agents = [a for a in agents if not done[self._index[a]]]
+            self.agents = [a for a in agents if not done_l[self._index[a]]]
         if not self.agents:
             summary = mt.summary()
             for a in agents:
@@ -287,7 +286,7 @@ class UrbanEnv(ParallelEnv):
         sc = ms.scenario
         return {
             "uav": {"xyz": self.pos.copy(), "vel": self.vel.copy(), "dest": self.dest.copy(),
-                    "battery_frac": self.energy.soc.copy(), "alive": self.alive.copy()},
+                    "battery_frac": self.uav_soc.copy(), "alive": self.alive.copy()},
             "bs": {"xyz": sites.antenna_xyz_m, "azimuth_deg": sites.antenna_azimuth_deg, "site": sites.antenna_site},
             "gd": {"xyz": ms.gd_xyz.copy(), "service": types[:n_gd].copy()},
             "pd": {"xyz": self._pds.xyz.copy(), "mask": self._pds.mask.copy(), "service": types[n_gd:].copy()},

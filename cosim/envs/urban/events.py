@@ -7,8 +7,8 @@ docs/ENVIRONMENT.md, "Rewards" (terminations). The clearance check under a move 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from functools import cached_property, lru_cache
+from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numba
 import numpy as np
@@ -16,7 +16,7 @@ import numpy as np
 from cosim.world.dsm import DSM
 
 
-@dataclass(frozen=True)
+@dataclass
 class StepEvents:
     """The events of one step, (n_uav,) bool each; only UAVs flying at the step's start have any."""
 
@@ -25,16 +25,12 @@ class StepEvents:
     crash_uav: np.ndarray  # closer than uav_collision_m to another flying UAV (both crash)
     arrived: np.ndarray  # 3D distance to the destination <= d_end, and no crash
     battery: np.ndarray  # battery depleted (BR <= 0), and not arrived
+    crash: np.ndarray = field(init=False)  # crashed (into the DSM or another UAV)
+    done: np.ndarray = field(init=False)  # the flight ends this step
 
-    @cached_property
-    def crash(self) -> np.ndarray:
-        """UAVs that crashed (into the DSM or another UAV)."""
-        return self.crash_building | self.crash_uav
-
-    @cached_property
-    def done(self) -> np.ndarray:
-        """UAVs whose flight ends this step."""
-        return self.arrived | self.crash | self.battery | self.out_of_box
+    def __post_init__(self) -> None:
+        self.crash = self.crash_building | self.crash_uav
+        self.done = self.arrived | self.crash | self.battery | self.out_of_box
 
     def outcome(self, i: int) -> str:
         """The name of UAV i's ending (in this order of precedence), "" if it flies on."""
@@ -51,7 +47,7 @@ def step_events(pos: np.ndarray, alive: np.ndarray, z_surface_m: np.ndarray, d_D
     ``z_surface_m`` from :func:`max_surface_along`, ``d_D_m`` / ``d_u_m`` the distances to the destination and
     the closest flying UAV, ``low`` / ``high`` (3,) the box (x_min, y_min, z_min) / (x_max, y_max, z_max)."""
     crash_b = alive & (pos[:, 2] <= z_surface_m)
-    out = alive & ((pos < low) | (pos > high)).any(axis=1)
+    out = alive & np.logical_or.reduce((pos < low) | (pos > high), axis=1)
     crash_u = alive & (d_u_m < collision_m)
     arrived = alive & (d_D_m <= d_end_m) & ~(crash_b | crash_u)
     battery = alive & depleted & ~arrived

@@ -30,14 +30,15 @@ class EpisodeMetrics:
     def record(self, flying: np.ndarray, qos: np.ndarray, ec_j: np.ndarray, ev: StepEvents, t_s: float) -> None:
         """Add one step: ``flying`` the UAVs flying at its start, ``qos`` their Q_S after it, ``ec_j`` the energy
         used so far, ``ev`` the step's events, ``t_s`` the time after it."""
-        self.qos_sum[flying] += qos[flying]
-        self.qos_steps[flying] += 1
+        np.add(self.qos_sum, qos, out=self.qos_sum, where=flying)
+        self.qos_steps += flying
         self.energy_j[:] = ec_j
-        self.collisions += ev.crash_building | ev.crash_uav
-        for i in np.nonzero(ev.done)[0]:
-            self.outcome[i] = ev.outcome(i)
-        self.success |= ev.arrived
-        self.completion_time_s[ev.arrived] = t_s
+        if np.count_nonzero(ev.done):  # (every event ends a flight: most steps have none)
+            self.collisions += ev.crash
+            for i in np.flatnonzero(ev.done).tolist():
+                self.outcome[i] = ev.outcome(i)
+            self.success |= ev.arrived
+            self.completion_time_s[ev.arrived] = t_s
 
     def time_out(self) -> None:
         """The episode ended at T_end: UAVs still flying get the outcome "timeout"."""

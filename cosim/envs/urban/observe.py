@@ -52,15 +52,15 @@ def measure(pos: np.ndarray, dest: np.ndarray, alive: np.ndarray, sinr_ub_db: np
     ``h_d`` (height difference to it, m), ``sinr`` (SINR_U-B clipped at +-sinr_clip_db, dB), ``qos`` (Q_S),
     ``d_u`` (distance to the closest flying UAV, m; inf if none) and ``closest`` (its index)."""
     d = dest - pos
-    d_D = np.sqrt((d * d).sum(axis=1))  # = np.linalg.norm(d, axis=1), without its overhead
+    d_D = np.sqrt(np.add.reduce(d * d, axis=1))  # = np.linalg.norm(d, axis=1), without its overhead
     h_d = np.abs(d[:, 2])
     sinr = np.minimum(np.maximum(sinr_ub_db, -sinr_clip_db), sinr_clip_db)
     diff = pos[:, None, :] - pos[None, :, :]
     diff *= diff
-    dist = np.sqrt(diff.sum(axis=2))
+    dist = np.sqrt(np.add.reduce(diff, axis=2))
     dist = np.where(alive[None, :] & _not_self(len(pos)), dist, np.inf)
-    closest = np.argmin(dist, axis=1)
-    d_u = dist.min(axis=1)  # = dist[i, closest[i]]
+    closest = dist.argmin(axis=1)
+    d_u = np.minimum.reduce(dist, axis=1)  # = dist[i, closest[i]]
     return {"d_D": d_D, "h_d": h_d, "sinr": sinr, "qos": secondary_reward(link_utility), "d_u": d_u,
             "closest": closest}
 
@@ -102,7 +102,7 @@ def observe(layout: dict[str, slice], obs_dim: int, area: AreaScale, destination
         obs[:, layout["distance"]] = (q["d_D"] / scale)[:, None]
     j = q["closest"]
     has = np.isfinite(q["d_u"])
-    rel = np.where(has[:, None], pos[j] - pos, 0.0)
+    rel = np.where(has[:, None], pos.take(j, axis=0) - pos, 0.0)  # (take: a cheaper pos[j])
     obs[:, layout["closest_uav"]] = rel / scale
     obs[:, layout["closest_distance"]] = np.where(has, np.minimum(q["d_u"], scale) / scale, 1.0)[:, None]
     obs[:, layout["sinr_ub"]] = (q["sinr"] / 20.0)[:, None]
@@ -110,7 +110,8 @@ def observe(layout: dict[str, slice], obs_dim: int, area: AreaScale, destination
     dev = obs[:, layout["devices"]]
     dev.shape = (n, m, 5)  # a view (raises rather than copy)
     cm = tick.connected_mask
-    dev[..., :3] = np.where(cm[..., None], dev_xyz[np.where(cm, tick.connected, 0)] - pos[:, None, :], 0.0) / scale
+    dev[..., :3] = np.where(cm[..., None], dev_xyz.take(np.where(cm, tick.connected, 0), axis=0) - pos[:, None, :],
+                            0.0) / scale
     dev[..., 3] = np.where(cm, (tick.link_pathloss_db - 100.0) / 50.0, 0.0)  # NaN on unused slots: masked
     dev[..., 4] = cm
     obs[:, layout["features"]] = features

@@ -8,15 +8,19 @@ Paper, "MDP for Urban Application", eq. r_{i,k}:
 with cosim's deviations R1-R4 (docs/DEVIATIONS.md): alpha_5 and alpha_7 with the sign that serves the task
 (alpha_7 saturated at d_safe), alpha_2 on the same one-step difference as the others, and the time and terminal
 terms. The SEC reward r_hat is the UAV's overall QoS Q_S(k+1). Every function maps (n_uav,) arrays to an
-(n_uav,) array of the unweighted term; :func:`reward_terms` weighs them by name with ``RewardWeights``
-and :func:`total` sums them into r. k is the step before the move, k+1 after it.
+(n_uav,) array of the unweighted term; :func:`weighted_terms` stacks them and weighs them by name with
+``RewardWeights`` (:func:`reward_terms`: the same by name) and :func:`total` sums them into r. k is the step before
+the move, k+1 after it.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from functools import lru_cache
+
 import numpy as np
 
-from cosim.envs.urban.config import UrbanConfig
+from cosim.envs.urban.config import RewardWeights, UrbanConfig
 from cosim.envs.urban.events import StepEvents
 
 #: the terms of r in the order they are summed (the names of :class:`RewardWeights`' fields)
@@ -68,43 +72,55 @@ def separation(d_u_prev_m: np.ndarray, d_u_m: np.ndarray, safe_separation_m: flo
 def secondary_reward(link_utility: np.ndarray) -> np.ndarray:
     """r_hat = Q_S(k+1), the UAV's overall QoS: the sum of its m link utilities (n_uav, m) -> (n_uav,)
     (``cosim.radio.qos``; 0 on unused slots)."""
-    return link_utility.sum(axis=1)
+    return np.add.reduce(link_utility, axis=1)  # (= .sum(axis=1), without its wrapper)
 
 
-def reward_terms(cfg: UrbanConfig, prev: dict[str, np.ndarray], cur: dict[str, np.ndarray], energy_j: np.ndarray,
-                 z_m: np.ndarray, z_surface_m: np.ndarray, flying: np.ndarray, ev: StepEvents) -> dict[str, np.ndarray]:
-    """The terms of r weighted by name with ``cfg.reward`` (:data:`TERMS` order), each (n_uav,).
+def weighted_terms(cfg: UrbanConfig, prev: dict[str, np.ndarray], cur: dict[str, np.ndarray], energy_j: np.ndarray,
+                   z_m: np.ndarray, z_surface_m: np.ndarray, flying: np.ndarray, ev: StepEvents) -> np.ndarray:
+    """The terms of r weighted by name with ``cfg.reward``: (len(TERMS), n_uav), one row per term in :data:`TERMS`
+    order.
 
     ``prev`` / ``cur``: the measures at k / k+1 (``d_D``, ``h_d``, ``sinr``, ``qos``, ``d_u``:
     :func:`cosim.envs.urban.observe.measure`); ``energy_j``: this step's energy; ``z_m``: the altitude at k+1;
     ``z_surface_m``: the surface under the move (:func:`cosim.envs.urban.events.max_surface_along`); ``flying``:
     the UAVs flying at k (the time term: 1 per step; the caller zeroes the other UAVs' terms); ``ev``: the step's
     events (the terminal terms: 1 at the event; leaving the box counts only without a crash)."""
-    w = cfg.reward
     d_safe = cfg.safe_separation_m
-    risk = collision_risk(cur["d_u"], z_m, z_surface_m, cfg.uav_collision_m, d_safe, cfg.building_clearance_m)
     crash = ev.crash
-    return {
-        "progress": w.progress * progress(prev["d_D"], cur["d_D"]),
-        "height": w.height * height(prev["h_d"], cur["h_d"]),
-        "sinr": w.sinr * sinr_change(prev["sinr"], cur["sinr"]),
-        "energy": w.energy * energy_kj(energy_j),
-        "qos": w.qos * qos_change(prev["qos"], cur["qos"]),
-        "risk": w.risk * risk,
-        "separation": w.separation * separation(prev["d_u"], cur["d_u"], d_safe),
-        "time": w.time * flying,
-        "arrival": w.arrival * ev.arrived,
-        "crash": w.crash * crash,
-        "battery": w.battery * ev.battery,
-        "out_of_box": w.out_of_box * (ev.out_of_box & ~crash),
-    }
+    unweighted = np.array([
+        progress(prev["d_D"], cur["d_D"]),
+        height(prev["h_d"], cur["h_d"]),
+        sinr_change(prev["sinr"], cur["sinr"]),
+        energy_kj(energy_j),
+        qos_change(prev["qos"], cur["qos"]),
+        collision_risk(cur["d_u"], z_m, z_surface_m, cfg.uav_collision_m, d_safe, cfg.building_clearance_m),
+        separation(prev["d_u"], cur["d_u"], d_safe),
+        flying,  # time
+        ev.arrived,
+        crash,
+        ev.battery,
+        ev.out_of_box & ~crash,
+    ], dtype=np.float64)
+    return weight_column(cfg.reward) * unweighted
 
 
-def total(terms: dict[str, np.ndarray]) -> np.ndarray:
-    """r = the sum of the weighted terms, added one after the other in the dict's order (so r is the same float as
-    ``sum(breakdown.values())`` of one UAV's breakdown)."""
-    first, second, *rest = terms.values()
-    r = first + second
-    for t in rest:
-        r += t
-    return r
+@lru_cache(maxsize=16)
+def weight_column(w: RewardWeights) -> np.ndarray:
+    """The weights of :data:`TERMS`, by name, as a (len(TERMS), 1) column (read-only)."""
+    col = np.array([[getattr(w, name)] for name in TERMS])
+    col.flags.writeable = False
+    return col
+
+
+def reward_terms(cfg: UrbanConfig, prev: dict[str, np.ndarray], cur: dict[str, np.ndarray], energy_j: np.ndarray,
+                 z_m: np.ndarray, z_surface_m: np.ndarray, flying: np.ndarray, ev: StepEvents) -> dict[str, np.ndarray]:
+    """The rows of :func:`weighted_terms` by name (:data:`TERMS` order), each (n_uav,)."""
+    return dict(zip(TERMS, weighted_terms(cfg, prev, cur, energy_j, z_m, z_surface_m, flying, ev), strict=True))
+
+
+def total(terms: Mapping[str, np.ndarray] | np.ndarray) -> np.ndarray:
+    """r = the sum of the weighted terms (by name, or :func:`weighted_terms`' rows), added one after the other in
+    order (so r is the same float as ``sum(breakdown.values())`` of one UAV's breakdown; ``np.add.reduce`` would
+    not keep that order)."""
+    rows = np.asarray(list(terms.values())) if isinstance(terms, Mapping) else terms
+    return np.add.accumulate(rows, axis=0)[-1]
