@@ -308,12 +308,14 @@ class CoSimulation:
         alive, outcome = env.alive.tolist(), env.metrics.outcome
         modes = np.array([m if alive[i] else outcome[i].upper() for i, m in enumerate(cmds.mode)], dtype=object)
         cm = radio.connected_mask
+        # (in the canonical dtypes, so that ``normalized()`` passes the arrays through: the action as float64)
         return self._tick_record_cls(
             t_s=env.t_s, step=self.tick, uav_pos=env.pos, uav_vel=env.vel, uav_battery_frac=env.uav_soc,
-            uav_energy_j=env.uav_ec_j, uav_mode=modes, pd_xyz=pds.xyz[slots], pd_ids=ids, gd_xyz=gd,
+            uav_energy_j=env.uav_ec_j, uav_mode=modes, pd_xyz=pds.xyz.take(slots, axis=0), pd_ids=ids, gd_xyz=gd,
             serving_antenna=radio.serving, sinr_ub_db=radio.sinr_ub_db,
             link_dev=dev_map[np.where(cm, radio.connected, -1)], link_mask=cm, link_capacity_bps=radio.capacity_bps,
-            power_split=radio.split, action=action, r=r, r_hat=r_hat, qos=np.add.reduce(radio.qos, axis=1))
+            power_split=radio.split, action=np.asarray(action, np.float64), r=r, r_hat=r_hat,
+            qos=np.add.reduce(radio.qos, axis=1))
 
     def _pd_ids(self, slot_ids: list, mask: np.ndarray, n_gd: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(present PD slots, their record ids, the device map) of this tick, worked out again only when the slots

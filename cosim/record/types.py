@@ -87,37 +87,54 @@ class TickRecord:
 
     def normalized(self) -> TickRecord:
         """The canonical record: C-contiguous arrays of their field's dtype (``ARRAY_FIELDS``; arrays that have it
-        already are kept, not copied), a 1-D action as one column, empty point sets as (0, 3), the modes as str.
-        Raises ValueError naming the field on a shape, row count, id or device index that does not fit."""
-        nd = np.ndarray
-        arrays = [a if a.__class__ is nd and a.dtype is dtype and a.flags.c_contiguous
-                  else np.ascontiguousarray(a, dtype=dtype)
-                  for a, dtype in zip(_GET_ARRAYS(self), _DTYPES, strict=True)]
-        if [a.ndim for a in arrays] != _NDIMS:
+        already are kept, not copied), a 1-D action as one column, empty point sets as (0, 3), the modes as a str
+        object array; a record that is canonical already is returned itself. Raises ValueError naming the field on a
+        shape, row count, id or device index that does not fit."""
+        arrays = _GET_ARRAYS(self)
+        # C-level passes over the fields (``map``); a field that is not canonical sends all through the conversions
+        canonical = (list(map(type, arrays)).count(np.ndarray) == _N_ARRAYS and list(map(_DTYPE, arrays)) == _DTYPES
+                     and all(map(_C_CONTIGUOUS, arrays)))
+        if not canonical:
+            arrays = [np.ascontiguousarray(a, dtype=dtype) for a, dtype in zip(arrays, _DTYPES, strict=True)]
+        shapes = list(map(_SHAPE, arrays))
+        want = _shapes_for(shapes)
+        if shapes != want:  # (a 1-D action, an empty point set as (0,), a wrong shape)
             arrays = [_dimensioned(a, *f) for a, f in zip(arrays, ARRAY_FIELDS, strict=True)]
-        n, k, g = arrays[0].shape[0], arrays[4].shape[0], arrays[6].shape[0]
-        shapes = field_shapes(n, k, g, arrays[9].shape[1], arrays[13].shape[1])
-        if [a.shape for a in arrays] != shapes:
-            name, want, got = next((f[0], w, a.shape) for f, w, a in zip(ARRAY_FIELDS, shapes, arrays, strict=True)
-                                   if a.shape != w)
-            raise ValueError(f"{name}: expected shape {want}, got {got} ({n} UAVs, {k} PDs, {g} GDs)")
-        modes = np.asarray(self.uav_mode).reshape(-1).tolist()
-        if len(modes) != n:
-            raise ValueError(f"uav_mode: expected {n} modes (one per UAV), got {len(modes)}")
-        t_s = float(self.t_s)
+            canonical = False
+            shapes = list(map(_SHAPE, arrays))
+            want = _shapes_for(shapes)
+            if shapes != want:
+                name, w, got = next((f[0], w, s) for f, w, s in zip(ARRAY_FIELDS, want, shapes, strict=True)
+                                    if s != w)
+                raise ValueError(f"{name}: expected shape {w}, got {got} ({shapes[0][0]} UAVs, {shapes[4][0]} PDs, "
+                                 f"{shapes[6][0]} GDs)")
+        n, k, g = shapes[0][0], shapes[4][0], shapes[6][0]
+        mode = self.uav_mode
+        modes = mode.tolist() if mode.__class__ is np.ndarray else mode
+        if not (mode.__class__ is np.ndarray and mode.dtype is _OBJECT and mode.shape == (n,)
+                and list(map(type, modes)).count(str) == n):
+            modes = np.asarray(mode).reshape(-1).tolist()
+            if len(modes) != n:
+                raise ValueError(f"uav_mode: expected {n} modes (one per UAV), got {len(modes)}")
+            mode = np.empty(n, dtype=object)
+            mode[:] = [s if s.__class__ is str else str(s) for s in modes]
+            canonical = False
+        t_s = self.t_s
+        if t_s.__class__ is not float:
+            t_s = float(t_s)
+            canonical = False
         if not math.isfinite(t_s) or t_s < 0:
             raise ValueError(f"t_s: expected a finite time >= 0, got {self.t_s!r}")
-        ids = arrays[5]
-        if ids.size and np.count_nonzero(ids.view(np.uint64) >= 2**32):  # (negative ids are huge as uint64)
+        if np.count_nonzero(arrays[5] >> 32):  # pd_ids (a negative id shifts to -1)
             raise ValueError("pd_ids: expected ids in [0, 2**32)")
         link_dev = arrays[9]
         n_dev = g + k
-        bad = arrays[10] & (link_dev.view(np.uint64) >= n_dev)
+        bad = arrays[10] & (link_dev.view(_U8) >= n_dev)  # (a negative index is huge as uint64)
         if np.count_nonzero(bad):
             raise ValueError(f"link_dev: a used slot names device {int(link_dev[bad][0])}, outside the GDs + PDs "
                              f"(0..{n_dev - 1})")
-        mode = np.empty(len(modes), dtype=object)
-        mode[:] = [s if s.__class__ is str else str(s) for s in modes]
+        if canonical and self.step.__class__ is int:
+            return self
         return TickRecord(t_s, int(self.step), *arrays[:4], mode, *arrays[4:])  # (the fields in order)
 
     def equals(self, other: TickRecord) -> bool:
@@ -146,9 +163,12 @@ ARRAY_FIELDS: tuple[tuple[str, np.dtype, int], ...] = (
     ("link_dev", _I8, 2), ("link_mask", _B1, 2), ("link_capacity_bps", _F8, 2), ("power_split", _F8, 2),
     ("action", _F8, 2), ("r", _F8, 1), ("r_hat", _F8, 1), ("qos", _F8, 1))
 _NAMES = tuple(f[0] for f in ARRAY_FIELDS)
-_DTYPES = tuple(f[1] for f in ARRAY_FIELDS)
-_NDIMS = [f[2] for f in ARRAY_FIELDS]
+_DTYPES = [f[1] for f in ARRAY_FIELDS]
+_N_ARRAYS = len(ARRAY_FIELDS)
 _GET_ARRAYS = operator.attrgetter(*_NAMES)
+_DTYPE, _SHAPE = operator.attrgetter("dtype"), operator.attrgetter("shape")
+_C_CONTIGUOUS = operator.attrgetter("flags.c_contiguous")
+_OBJECT, _U8 = np.dtype(object), np.dtype(np.uint64)
 _MAY_BE_EMPTY = ("pd_xyz", "pd_ids", "gd_xyz")
 
 
@@ -162,6 +182,15 @@ def _dimensioned(a: np.ndarray, name: str, _dtype: np.dtype, ndim: int) -> np.nd
         return a.reshape(-1, 1)
     raise ValueError(f"{name}: expected {ndim} dimensions, got shape {a.shape}")
 assert [f.name for f in fields(TickRecord)] == ["t_s", "step", *_NAMES[:4], "uav_mode", *_NAMES[4:]]
+
+
+def _shapes_for(shapes: list[tuple[int, ...]]) -> list[tuple[int, ...]] | None:
+    """The shapes ``ARRAY_FIELDS`` must have for the counts that ``shapes`` (theirs) give, None if those do not have
+    the dimensions to give them."""
+    try:
+        return field_shapes(shapes[0][0], shapes[4][0], shapes[6][0], shapes[9][1], shapes[13][1])
+    except IndexError:
+        return None
 
 
 def field_shapes(n: int, k: int, g: int, m: int, a: int) -> list[tuple[int, ...]]:

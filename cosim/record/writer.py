@@ -26,8 +26,6 @@ from pathlib import Path
 from time import monotonic
 from typing import BinaryIO
 
-import numpy as np
-
 from cosim.errors import CosimError
 from cosim.record import proc
 from cosim.record import types as rt
@@ -197,10 +195,10 @@ class Recorder:
         """Record one tick (times must strictly increase) and the MAVLink ``frames`` (as :meth:`write_mavlink`)
         that go with it, written after it at its time. Raises ValueError on bad shapes, indices or frames."""
         tk = tick.normalized()
-        k = tk.serving_antenna
-        if np.count_nonzero((k + 1).view(np.uint64) > self._n_antennas):  # (-1 none; below -1: huge as uint64)
+        serving = tk.serving_antenna.tolist()  # (one per UAV: a few)
+        if serving and (min(serving) < -1 or max(serving) >= self._n_antennas):  # (-1: none)
             raise ValueError(f"serving_antenna: expected -1 or an antenna index below {self._n_antennas} "
-                             f"(site-major), got {k.tolist()}")
+                             f"(site-major), got {serving}")
         ns = ns_of(tk.t_s)
         mav = _mavlink_op(ns, tk.t_s, frames)
         with self._critical, self._lock:

@@ -193,6 +193,10 @@ def _tick(**over) -> TickRecord:
 
 @pytest.mark.parametrize("field,value,match", [
     ("uav_pos", np.zeros((4, 2)), "uav_pos"),
+    ("uav_pos", np.zeros(12), "uav_pos"),
+    ("link_dev", np.zeros(4, int), "link_dev"),
+    ("link_dev", np.full((4, 5), -3), "link_dev"),
+    ("serving_antenna", np.array([0, 1, -2, 3]), "serving_antenna"),
     ("uav_vel", np.zeros((3, 3)), "uav_vel"),
     ("link_mask", np.ones((4, 4), bool), "link_capacity_bps|link_mask|power_split"),
     ("pd_ids", np.arange(3), "pd_ids"),

@@ -48,7 +48,7 @@ def test_pack_tick_round_trips_exactly():
 def test_normalized_makes_raw_ticks_canonical(tmp_path):
     """``write_tick`` takes ticks of other dtypes and layouts (float32 actions, int32 ids, a 1-D action, lists, empty
     pedestrian arrays, read-only, Fortran-order, big-endian and float16 arrays, a uint8 mask): each is written as its
-    normalized form, which has the canonical dtypes, through both writers."""
+    normalized form, which has the canonical dtypes (and is its own normalized form), through both writers."""
     scene = synthetic_scene()
     ticks = list(synthetic_ticks(6, scene)) + list(synthetic_ticks(2, scene, n_pd=0, t0_s=6.0))
     ids = np.arange(len(ticks[0].pd_ids), dtype=np.int32)
@@ -75,6 +75,7 @@ def test_normalized_makes_raw_ticks_canonical(tmp_path):
                 assert v.dtype == canonical.get(f.name, np.float64) and v.flags.c_contiguous, f.name
         assert n.action.ndim == 2 and n.pd_xyz.shape[1:] == (3,) and n.uav_mode.dtype == object
         assert_same_record(n.normalized(), n)
+        assert n.normalized() is n  # (a canonical record passes through)
     for writer in ("inline", "process"):
         path = tmp_path / f"{writer}.mcap"
         with Recorder(path, frame=FRAME, static=scene, flush_interval_s=None, writer=writer) as rec:
