@@ -2,8 +2,8 @@
 
 Loads training checkpoints (critics included), runs episodes on the training maps with the checkpoint's
 actor (deterministic, and stochastic = as in training), and records per UAV step the observation, action,
-reward r and r_hat, the reward r split into the env's terms (recomputed from the env's state; the residual
-is the collision-risk term), the distance and height offset to the destination, whether the straight move
+reward r and r_hat, the reward r split into the env's terms (``infos[agent]["reward_terms"]``; the four terminal
+terms as one), the distance and height offset to the destination, whether the straight move
 of the step passed within d_end of the destination without ending there ("fly-through"), and log pi.
 Then per phase (``arrived``: UAVs that arrive; ``loiter``: UAVs that time out at T_end, after ``--loiter-after``
 s; ``all``) it compares
@@ -42,9 +42,8 @@ def rollout(algo, env, map_name: str, seed: int, stochastic: bool) -> dict[str, 
     """One episode; per-UAV-step arrays (rows in time order, UAVs interleaved; ``uav``/``t`` say which)."""
     import torch
 
-    from cosim.envs.urban import _max_surface_along
+    from cosim.envs.urban.events import max_surface_along
 
-    rw = env.config.reward
     obs_d, _ = env.reset(seed=seed, options={"map": map_name})
     dsm = env.map_world(map_name).dsm
     d_end = env.current.scenario.episode.d_end_m
@@ -61,36 +60,23 @@ def rollout(algo, env, map_name: str, seed: int, stochastic: bool) -> dict[str, 
             a_env, _, logp = algo.policy(torch.as_tensor(o), torch.zeros(len(idx), 0), torch.as_tensor(idx),
                                          deterministic=not stochastic)
         act = a_env.numpy().astype(np.float32)
-        prev = {k: v.copy() for k, v in env._prev.items() if isinstance(v, np.ndarray)}
-        ec0 = env.energy.ec_j.copy()
         p0 = env.pos.copy()
         obs_d, rew, term, trunc, infos = env.step({a: act[k] for k, a in enumerate(agents)})
-        cur = env._prev
         p1 = env.pos
         # closest approach to the destination along the straight move of this step
         seg = p1 - p0
         ll = np.maximum((seg * seg).sum(1), 1e-12)
         s = np.clip(((env.dest - p0) * seg).sum(1) / ll, 0.0, 1.0)
         dmin = np.linalg.norm(p0 + s[:, None] * seg - env.dest, axis=1)
-        zs = _max_surface_along(dsm, p0, p1)
+        zs = max_surface_along(dsm, p0, p1)
         for k, a in enumerate(agents):
             i = env.agent_index[a]
             r = float(rew[a])
-            terms = {
-                "progress": rw.progress * (prev["d_D"][i] - cur["d_D"][i]),
-                "height": rw.height * (prev["h_d"][i] - cur["h_d"][i]),
-                "sinr": rw.sinr * (cur["sinr"][i] - prev["sinr"][i]),
-                "energy": -rw.energy * (env.energy.ec_j[i] - ec0[i]) / 1000.0,
-                "qos": rw.qos * (cur["qos"][i] - prev["qos"][i]),
-                "separation": rw.separation * (min(cur["d_u"][i], 30.0) - min(prev["d_u"][i], 30.0)),
-                "time": rw.time,
-            }
+            bd = infos[a]["reward_terms"]  # the weighted terms of r (their sum is r)
             out = infos[a].get("outcome", "")
-            terms["terminal"] = {"arrived": rw.arrival, "crash_building": rw.crash, "crash_uav": rw.crash,
-                                 "battery": rw.battery, "out_of_box": rw.out_of_box}.get(out, 0.0)
-            terms["risk"] = r - sum(terms.values())  # the residual: alpha6 P(k+1)
-            for key, v in terms.items():
-                rows[key].append(v)
+            for key in TERMS[:-1]:
+                rows[key].append(bd[key])
+            rows["terminal"].append(bd["arrival"] + bd["crash"] + bd["battery"] + bd["out_of_box"])
             rows["uav"].append(i)
             rows["t"].append(env.tick)
             rows["obs"].append(o[k])
@@ -99,13 +85,14 @@ def rollout(algo, env, map_name: str, seed: int, stochastic: bool) -> dict[str, 
             rows["r"].append(r)
             rows["rh"].append(float(infos[a]["reward_secondary"]))
             rel = env.dest[i] - p1[i]
-            rows["d"].append(float(np.linalg.norm(rel)))
+            d = float(np.linalg.norm(rel))
+            rows["d"].append(d)
             rows["dh"].append(float(np.hypot(rel[0], rel[1])))
             rows["dz"].append(float(-rel[2]))  # UAV z - destination z
             rows["clear"].append(float(p1[i, 2] - zs[i]))
             rows["speed"].append(float(np.linalg.norm(env.vel[i])))
             rows["logp"].append(float(logp[k]) if logp is not None else np.nan)
-            rows["flythrough"].append(bool(dmin[i] <= d_end and cur["d_D"][i] > d_end))
+            rows["flythrough"].append(bool(dmin[i] <= d_end and d > d_end))
             rows["term"].append(bool(term[a]))
             rows["trunc"].append(bool(trunc[a]))
             if out:

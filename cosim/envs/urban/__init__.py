@@ -38,7 +38,7 @@ from cosim.envs.urban.config import (
     urban_config_from_dict,
 )
 from cosim.envs.urban.env import UrbanEnv
-from cosim.envs.urban.events import StepEvents, max_surface_along
+from cosim.envs.urban.events import StepEvents
 from cosim.envs.urban.map_state import MapState
 from cosim.envs.urban.metrics import EpisodeMetrics
 from cosim.envs.urban.observe import OBS_CLIP
@@ -49,9 +49,6 @@ def parallel_env(**kwargs: Any) -> UrbanEnv:
     """PettingZoo-style factory: ``parallel_env()`` is the default map ``city-0``."""
     return UrbanEnv(**kwargs)
 
-
-# the name this had in the single-module cosim/envs/urban.py (benchmarks/fmeac_qprobe.py imports it)
-_max_surface_along = max_surface_along
 
 __all__ = ["DESTINATION_OBS", "OBS_CLIP", "REWARD_TERMS", "ActionError", "EpisodeMetrics", "MapState",
            "RewardWeights", "StepEvents", "UrbanConfig", "UrbanEnv", "env_config_dict", "parallel_env",
