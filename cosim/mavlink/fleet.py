@@ -6,7 +6,7 @@ Per tick the co-simulation loop calls, in this order::
     policy_link.send_actions(vel_enu, power_split)                 # the policy's action, as MAVLink
     fleet.poll()                                                   # decode + dispatch everything, send telemetry
     cmds = fleet.commands()                                        # per-UAV velocity / controller / power split
-    env.step(cmds.vel_enu, cmds.power_split)
+    env.apply(cmds.vel_enu, cmds.power_split)
 
 Vehicles integrate no physics. Every inbound frame, from the policy's in-process link or a UDP endpoint,
 is decoded by pymavlink (``transport.Parser``) and handled by ``dispatch.Dispatcher``. Only the in-process
