@@ -271,7 +271,7 @@ class Fleet:
 
     def _feed(self, tr: Transport, datagrams: list[tuple[bytes, Address | None]]) -> None:
         """One link's datagrams, in order: every frame decoded by the link's parser, recorded, then dispatched."""
-        by_sysid, stats, name, handle, frames = self._by_sysid, tr.stats, tr.name, self._dispatcher.handle, self._frames
+        by_sysid, stats, name, handle = self._by_sysid, tr.stats, tr.name, self._dispatcher.handle
         for data, addr in datagrams:
             stats.rx_datagrams += 1
             wall = self._clock()
@@ -282,11 +282,8 @@ class Fleet:
                     stats.own_echo += 1
                     continue
                 accepted += 1
-                if frames is not None:
-                    if len(frames) == frames.maxlen:
-                        self.counters["frames_overflow"] += 1
-                    target = getattr(msg, "target_system", 0)
-                    frames.append(Frame(wall, "in", name, target if target in by_sysid else 0, bytes(msg.get_msgbuf())))
+                target = getattr(msg, "target_system", 0)
+                self._record(wall, "in", name, target if target in by_sysid else 0, msg.get_msgbuf())
                 handle(tr, Source(name, sysid, msg.get_srcComponent()), addr, msg)
             if accepted:
                 stats.rx_frames += accepted
