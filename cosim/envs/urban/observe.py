@@ -7,7 +7,6 @@ docs/ENVIRONMENT.md, "Spaces": the slices of :func:`obs_layout` and their scales
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import lru_cache
 
 import numpy as np
 
@@ -58,19 +57,11 @@ def measure(pos: np.ndarray, dest: np.ndarray, alive: np.ndarray, sinr_ub_db: np
     diff = pos[:, None, :] - pos[None, :, :]
     diff *= diff
     dist = np.sqrt(np.add.reduce(diff, axis=2))
-    dist = np.where(alive[None, :] & _not_self(len(pos)), dist, np.inf)
+    dist = np.where(alive[None, :] & ~np.eye(len(pos), dtype=bool), dist, np.inf)  # (not a UAV to itself)
     closest = dist.argmin(axis=1)
     d_u = np.minimum.reduce(dist, axis=1)  # = dist[i, closest[i]]
     return {"d_D": d_D, "h_d": h_d, "sinr": sinr, "qos": secondary_reward(link_utility), "d_u": d_u,
             "closest": closest}
-
-
-@lru_cache(maxsize=8)
-def _not_self(n: int) -> np.ndarray:
-    """(n, n) bool, False on the diagonal (read-only, cached)."""
-    m = ~np.eye(n, dtype=bool)
-    m.flags.writeable = False
-    return m
 
 
 def destination_direction(rel_m: np.ndarray, d_D_m: np.ndarray, d_end_m: float,

@@ -16,7 +16,6 @@ the move, k+1 after it.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from functools import lru_cache
 
 import numpy as np
 
@@ -104,12 +103,9 @@ def weighted_terms(cfg: UrbanConfig, prev: dict[str, np.ndarray], cur: dict[str,
     return weight_column(cfg.reward) * unweighted
 
 
-@lru_cache(maxsize=16)
 def weight_column(w: RewardWeights) -> np.ndarray:
-    """The weights of :data:`TERMS`, by name, as a (len(TERMS), 1) column (read-only)."""
-    col = np.array([[getattr(w, name)] for name in TERMS])
-    col.flags.writeable = False
-    return col
+    """The weights of :data:`TERMS`, by name, as a (len(TERMS), 1) column."""
+    return np.array([[getattr(w, name)] for name in TERMS])
 
 
 def reward_terms(cfg: UrbanConfig, prev: dict[str, np.ndarray], cur: dict[str, np.ndarray], energy_j: np.ndarray,
