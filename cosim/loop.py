@@ -197,7 +197,6 @@ class CoSimulation:
             raise
         self.tick = 0
         self._ids: dict[str, int] = {}  # SUMO person id -> record id (first seen, first numbered)
-        self._pd_key: tuple | None = None  # (the PD slots' key, ``_pd_ids``'s arrays) of the last change
         self._last_tick = None  # the last tick's TickRecord (``last_record``)
         from cosim.record import TickRecord
 
@@ -318,22 +317,15 @@ class CoSimulation:
             qos=np.add.reduce(radio.qos, axis=1))
 
     def _pd_ids(self, slot_ids: list, mask: np.ndarray, n_gd: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(present PD slots, their record ids, the device map) of this tick, worked out again only when the slots
-        changed (the previous tick's arrays otherwise). Record ids are stable (first seen, first numbered), in slot
-        order; the device map takes the radio model's device index (GDs, then PD slots) to the record's (GDs, then
-        the present PDs), with -1 for absent PDs and at index -1 (the unused link slots)."""
-        key = (list(slot_ids), mask.tobytes(), n_gd)
-        if self._pd_key is not None and self._pd_key[0] == key:
-            return self._pd_key[1]
+        """(present PD slots, their record ids, the device map) of this tick. Record ids are stable (first seen,
+        first numbered), in slot order; the device map takes the radio model's device index (GDs, then PD slots) to
+        the record's (GDs, then the present PDs), with -1 for absent PDs and at index -1 (the unused link slots)."""
         slots = np.flatnonzero(mask)
         known = self._ids
         ids = np.array([known.setdefault(slot_ids[s], len(known)) for s in slots.tolist()], np.int64)
         dev_map = np.full(n_gd + len(mask) + 1, -1, np.int64)
         dev_map[:n_gd] = np.arange(n_gd)
         dev_map[n_gd + slots] = np.arange(n_gd, n_gd + len(slots))
-        for a in (slots, ids, dev_map):
-            a.flags.writeable = False  # shared by the records of the ticks until the slots change
-        self._pd_key = (key, (slots, ids, dev_map))
         return slots, ids, dev_map
 
     def run(self, on_tick: Callable[[CoSimulation], None] | None = None) -> RunSummary:
